@@ -1,0 +1,16 @@
+"""The embedded reference engine behind the adapter contract (no subprocess: it runs in-process)."""
+from __future__ import annotations
+
+from reference_dem.effects import EFFECTS
+from reference_dem.engine import run_case
+
+from .base import Adapter
+
+
+class ReferenceAdapter(Adapter):
+    name = "reference"
+    supported_effects = frozenset(EFFECTS)
+
+    def run(self, case, out_dir, force_dt: bool = False, progress=None, command=None, case_text=None) -> dict:
+        self.check(case)
+        return run_case(case, out_dir, command=command, force_dt=force_dt, progress=progress, case_text=case_text)

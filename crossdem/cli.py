@@ -1,0 +1,131 @@
+"""The ``crossdem`` command line.
+
+    crossdem run CASE [--engine reference] [--out DIR] [--set key=value ...] [--force]
+    crossdem check CASE [--set key=value ...]
+    crossdem bench [--out DIR]
+
+Exit status: 0 done, 1 the run failed (engine error, blow-up), 2 bad input (nothing written).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from reference_dem.errors import CrossdemError, CaseError, TimeStepError, UnsupportedEffectError
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class Progress:
+    """One line on stderr, refreshed at most every `every` seconds."""
+
+    def __init__(self, every: float = 1.0, stream=None, quiet: bool = False):
+        self.every, self.stream, self.quiet = every, stream or sys.stderr, quiet
+        self.last = 0.0
+        self.t0 = time.perf_counter()
+
+    def __call__(self, sim, stage, done, total):
+        now = time.perf_counter()
+        if self.quiet or (now - self.last < self.every and done < total):
+            return
+        self.last = now
+        ke = sim.kinetic_energy()
+        self.stream.write(f"\r[{stage.name}] step {done}/{total} ({100.0 * done / max(total, 1):5.1f} %)  "
+                          f"t = {sim.t:.4f} s  KE = {ke:.3e} J  {now - self.t0:7.1f} s elapsed ")
+        if done >= total:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="crossdem",
+        description="Cross-validation harness for DEM codes. Runs a case file (cases/*.toml) on an engine and "
+                    "writes a run directory in the common result format (meta.json, series.csv, "
+                    "particles.csv, contacts.csv).",
+        epilog="Example: crossdem run cases/two_disc_impact.toml --out runs/impact")
+    sub = ap.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run a case on one engine",
+                       description="Run every stage of CASE and write the results to --out.")
+    r.add_argument("case", help="case file (TOML), e.g. cases/two_disc_impact.toml")
+    r.add_argument("--engine", default="reference", help="engine to run on (default: reference)")
+    r.add_argument("--out", help="run directory (default: runs/<case name>)")
+    r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a case value, e.g. --set time.dt=5e-5 --set effects.coulomb.phi_deg=15 "
+                        "(walls and stages by name: --set walls.top.motion='\"fixed\"')")
+    r.add_argument("--force", action="store_true", help="run even if dt exceeds the estimated critical step")
+    r.add_argument("--quiet", action="store_true", help="no progress line")
+    c = sub.add_parser("check", help="validate a case file and print what its step computes")
+    c.add_argument("case")
+    c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    b = sub.add_parser("bench", help="time per step of the reference engine (writes a report)")
+    b.add_argument("--out", default="reports/bench", help="report directory (default: reports/bench)")
+    b.add_argument("--steps", type=int, default=20000, help="timed steps per configuration")
+    return ap
+
+
+def _error(msg: str) -> None:
+    sys.stderr.write(f"crossdem: error: {msg}\n")
+
+
+def cmd_run(args) -> int:
+    from adapters import get_adapter
+    from reference_dem.case import dump_toml, load_case
+    try:
+        case = load_case(args.case, args.overrides)
+        adapter = get_adapter(args.engine)
+        adapter.check(case)
+        if args.engine == "reference":          # the guard before any file is written
+            from reference_dem.timestep import check_time_step
+            check_time_step(case, args.force)
+    except (CaseError, TimeStepError, UnsupportedEffectError) as e:
+        _error(str(e))
+        return EXIT_BAD_INPUT
+    out = Path(args.out) if args.out else Path("runs") / case.name
+    try:
+        meta = adapter.run(case, out, force_dt=args.force, progress=Progress(quiet=args.quiet),
+                           command=["crossdem"] + sys.argv[1:], case_text=dump_toml(case.raw))
+    except KeyboardInterrupt:
+        _error(f"interrupted; {out} is marked 'interrupted'")
+        return 130
+    except CrossdemError as e:
+        _error(f"{e} ({out} is marked 'failed')")
+        return EXIT_FAILED
+    en = meta.get("energy", {})
+    print(f"{case.name}: {meta['steps']} steps, t = {meta['t_end']:.6g} s, wall time {meta['wall_time_s']:.2f} s "
+          f"({meta['step_time_us']:.2f} us/step), energy balance error {en.get('balance_error_rel', 0):.2e} "
+          f"(relative) -> {out}")
+    return EXIT_OK
+
+
+def cmd_check(args) -> int:
+    from reference_dem.assemble import plan
+    from reference_dem.case import load_case
+    from reference_dem.timestep import critical_step
+    try:
+        case = load_case(args.case, args.overrides)
+    except CaseError as e:
+        _error(str(e))
+        return EXIT_BAD_INPUT
+    dt_crit, detail = critical_step(case)
+    print(f"case '{case.name}': {case.particles.n} discs, {len(case.walls)} walls, {len(case.stages)} stage(s)")
+    print("step computes: " + "; ".join(plan(case).effects()))
+    print(f"dt = {case.dt:g} s, estimated critical step {dt_crit:.4g} s ({detail}): ratio {case.dt / dt_crit:.3f}")
+    return EXIT_OK
+
+
+def cmd_bench(args) -> int:
+    from .bench import run_bench
+    run_bench(Path(args.out), steps=args.steps)
+    return EXIT_OK
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    return {"run": cmd_run, "check": cmd_check, "bench": cmd_bench}[args.command](args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

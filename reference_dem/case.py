@@ -1,0 +1,498 @@
+"""The case model: one TOML file, loaded once into frozen, validated values.
+
+``load_case(path, overrides)`` is the only entry point. Unknown keys, missing parameters and
+unphysical values raise ``CaseError`` naming the dotted key, the value and what was expected.
+Units are SI throughout. Geometry (walls as lines), interaction (``effects``) and motion (a
+wall's ``motion``) are kept apart. Sign conventions: y points up, gravity acts along -y; a
+wall's ``normal`` is a unit vector pointing into the domain (towards the discs).
+"""
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Mapping
+
+import numpy as np
+
+from .effects import EFFECTS, REQUIRED, WALL_MOTIONS, Param
+from .errors import CaseError
+
+
+# ----------------------------------------------------------------------------- values
+@dataclass(frozen=True)
+class WallMotion:
+    kind: str                                   # 'fixed' | 'velocity' | 'servo'
+    velocity: tuple[float, float] = (0.0, 0.0)  # m/s, for 'velocity'
+    target_force: float = 0.0                   # N, for 'servo' (C11)
+    gain: float = 0.0                           # m/(s N), for 'servo'
+    v_max: float = 0.0                          # m/s, for 'servo'
+
+
+@dataclass(frozen=True)
+class Wall:
+    name: str
+    point: tuple[float, float]
+    normal: tuple[float, float]
+    motion: WallMotion
+
+
+@dataclass(frozen=True)
+class Particles:
+    x: np.ndarray
+    y: np.ndarray
+    r: np.ndarray
+    vx: np.ndarray
+    vy: np.ndarray
+    omega: np.ndarray
+    overlap_tolerance: float
+    generator: Mapping | None = None
+
+    @property
+    def n(self) -> int:
+        return len(self.r)
+
+
+@dataclass(frozen=True)
+class Effect:
+    name: str
+    params: Mapping[str, Any]
+
+
+@dataclass(frozen=True)
+class Stage:
+    name: str
+    duration: float | None                 # s; the stage ends after this time if no criterion ends it first
+    until: Mapping[str, float]             # stop criteria (all must hold), checked every check_every steps
+    check_every: int
+    walls: Mapping[str, WallMotion]        # wall motions in force during this stage
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    description: str
+    thickness: float
+    density: float
+    particles: Particles
+    walls: tuple[Wall, ...]
+    effects: Mapping[str, Effect]
+    dt: float
+    force_dt: bool
+    skin: float
+    series_every: int
+    snapshot_every: int
+    stages: tuple[Stage, ...]
+    source: str = ""
+    raw: Mapping = field(default_factory=dict, repr=False)
+
+    def has(self, effect: str) -> bool:
+        return effect in self.effects
+
+    def param(self, effect: str, name: str):
+        return self.effects[effect].params[name]
+
+    def mass(self) -> np.ndarray:
+        """C1: m = rho * pi * R^2 * t."""
+        return self.density * math.pi * self.particles.r ** 2 * self.thickness
+
+    def inertia(self) -> np.ndarray:
+        """C1: I = m R^2 / 2 (solid disc)."""
+        return 0.5 * self.mass() * self.particles.r ** 2
+
+
+STAGE_CRITERIA = {
+    "kinetic_energy_below": "J: total kinetic energy (translation + rotation) below this value",
+}
+
+
+# ----------------------------------------------------------------------------- reading helpers
+class _Table:
+    """A TOML table being read: every key taken is remembered, leftovers are unknown keys."""
+
+    def __init__(self, data: Any, path: str):
+        if not isinstance(data, dict):
+            raise CaseError(path, data, "a table")
+        self.data, self.path, self.taken = data, path, set()
+
+    def key(self, k: str) -> str:
+        return f"{self.path}.{k}" if self.path else k
+
+    def has(self, k: str) -> bool:
+        return k in self.data
+
+    def raw(self, k: str, default=REQUIRED):
+        self.taken.add(k)
+        if k not in self.data:
+            if default is REQUIRED:
+                raise CaseError(self.key(k), None, "a value (missing key)")
+            return default
+        return self.data[k]
+
+    def number(self, k, default=REQUIRED, lo=None, hi=None, lo_open=False, hi_closed=False, unit=""):
+        v = self.raw(k, default)
+        return check_number(self.key(k), v, Param(lo=lo, hi=hi, lo_open=lo_open, hi_closed=hi_closed, unit=unit))
+
+    def integer(self, k, default=REQUIRED, lo=0):
+        v = self.raw(k, default)
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise CaseError(self.key(k), v, f"an integer >= {lo}")
+        return v
+
+    def string(self, k, default=REQUIRED, choices=None):
+        v = self.raw(k, default)
+        if not isinstance(v, str) or (choices and v not in choices):
+            raise CaseError(self.key(k), v, "one of " + ", ".join(map(repr, choices)) if choices else "a string")
+        return v
+
+    def boolean(self, k, default=REQUIRED):
+        v = self.raw(k, default)
+        if not isinstance(v, bool):
+            raise CaseError(self.key(k), v, "true or false")
+        return v
+
+    def vector(self, k, default=REQUIRED, n=2):
+        v = self.raw(k, default)
+        if (not isinstance(v, list) or len(v) != n
+                or not all(isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in v)):
+            raise CaseError(self.key(k), v, f"a list of {n} finite numbers")
+        return tuple(float(c) for c in v)
+
+    def table(self, k, default=REQUIRED) -> "_Table":
+        return _Table(self.raw(k, default), self.key(k))
+
+    def done(self):
+        extra = sorted(set(self.data) - self.taken)
+        if extra:
+            raise CaseError(self.key(extra[0]), self.data[extra[0]],
+                            "no such key here; known keys: " + ", ".join(sorted(self.taken)))
+
+
+def check_number(key: str, v, p: Param) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise CaseError(key, v, p.expectation())
+    v = float(v)
+    if p.lo is not None and (v < p.lo or (p.lo_open and v == p.lo)):
+        raise CaseError(key, v, p.expectation())
+    if p.hi is not None and (v > p.hi or (not p.hi_closed and v == p.hi)):
+        raise CaseError(key, v, p.expectation())
+    return v
+
+
+def _readonly(a) -> np.ndarray:
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    a.setflags(write=False)
+    return a
+
+
+# ----------------------------------------------------------------------------- sections
+def _effects(t: _Table) -> dict[str, Effect]:
+    out = {}
+    for name in list(t.data):
+        if name not in EFFECTS:
+            t.taken.add(name)
+            raise CaseError(t.key(name), t.data[name], "an effect name, one of " + ", ".join(EFFECTS))
+        spec = EFFECTS[name]
+        et = t.table(name)
+        params = {}
+        for pname, p in spec.params.items():
+            key = et.key(pname)
+            if p.choices is not None:
+                params[pname] = et.string(pname, p.default, p.choices)
+            else:
+                params[pname] = check_number(key, et.raw(pname, p.default), p)
+        et.done()
+        out[name] = Effect(name, MappingProxyType(params))
+    for name in out:
+        for req in EFFECTS[name].requires:
+            if req not in out:
+                raise CaseError(f"effects.{name}", "listed", f"effect '{req}' listed too (it is required by '{name}')")
+    if "normal_spring" not in out:
+        raise CaseError("effects.normal_spring", None, "a normal_spring effect (every scene needs a contact law)")
+    return out
+
+
+def _motion(t: _Table) -> WallMotion:
+    kind = t.string("motion", "fixed", WALL_MOTIONS)
+    if kind == "fixed":
+        return WallMotion("fixed")
+    if kind == "velocity":
+        return WallMotion("velocity", velocity=t.vector("velocity"))
+    return WallMotion("servo",
+                      target_force=t.number("target_force", lo=0.0, lo_open=True, unit="N"),
+                      gain=t.number("gain", lo=0.0, lo_open=True, unit="m/(s N)"),
+                      v_max=t.number("v_max", lo=0.0, lo_open=True, unit="m/s"))
+
+
+def _walls(items) -> tuple[Wall, ...]:
+    if not isinstance(items, list):
+        raise CaseError("walls", items, "an array of tables [[walls]]")
+    walls, names = [], set()
+    for k, item in enumerate(items):
+        t = _Table(item, f"walls[{k}]")
+        name = t.string("name")
+        if name in names:
+            raise CaseError(t.key("name"), name, "a wall name not used before")
+        names.add(name)
+        point = t.vector("point")
+        normal = t.vector("normal")
+        norm = math.hypot(*normal)
+        if abs(norm - 1.0) > 1e-9:
+            raise CaseError(t.key("normal"), list(normal), "a unit vector (length 1) pointing into the domain")
+        motion = _motion(t)
+        t.done()
+        walls.append(Wall(name, point, normal, motion))
+    return tuple(walls)
+
+
+def _particles(t: _Table, density: float, walls) -> Particles:
+    tol = t.number("overlap_tolerance", 0.0, lo=0.0, hi=0.5, unit="(fraction of the smaller radius)")
+    has_list, has_gen = t.has("list"), t.has("generate")
+    if has_list == has_gen:
+        raise CaseError(t.key("list"), None, "exactly one of particles.list or particles.generate")
+    generator = None
+    if has_list:
+        items = t.raw("list")
+        if not isinstance(items, list) or not items:
+            raise CaseError(t.key("list"), items, "a non-empty array of {x, y, r[, vx, vy, omega]} tables")
+        cols = {c: [] for c in ("x", "y", "r", "vx", "vy", "omega")}
+        for k, item in enumerate(items):
+            pt = _Table(item, t.key(f"list[{k}]"))
+            cols["x"].append(pt.number("x"))
+            cols["y"].append(pt.number("y"))
+            cols["r"].append(pt.number("r", lo=0.0, lo_open=True, unit="m"))
+            cols["vx"].append(pt.number("vx", 0.0))
+            cols["vy"].append(pt.number("vy", 0.0))
+            cols["omega"].append(pt.number("omega", 0.0))
+            pt.done()
+        arrays = {c: np.array(v) for c, v in cols.items()}
+    else:
+        from .packing import generate_assembly
+        g = t.table("generate")
+        radii = g.raw("radii")
+        counts = g.raw("counts")
+        if not isinstance(radii, list) or not radii:
+            raise CaseError(g.key("radii"), radii, "a non-empty list of radii in m")
+        for k, r in enumerate(radii):
+            check_number(g.key(f"radii[{k}]"), r, Param(lo=0.0, lo_open=True, unit="m"))
+        if not isinstance(counts, list) or len(counts) != len(radii) or not all(
+                isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in counts) or sum(counts) == 0:
+            raise CaseError(g.key("counts"), counts, f"a list of {len(radii)} non-negative integers, not all zero")
+        seed = g.integer("seed")
+        region = g.vector("region", n=4)
+        if region[2] <= region[0] or region[3] <= region[1]:
+            raise CaseError(g.key("region"), list(region), "[xmin, ymin, xmax, ymax] with xmax > xmin and ymax > ymin")
+        gap = g.number("gap", 0.0, lo=0.0, unit="(fraction of the smaller radius)")
+        g.done()
+        generator = MappingProxyType({"radii": tuple(radii), "counts": tuple(counts), "seed": seed,
+                                      "region": region, "gap": gap})
+        x, y, r = generate_assembly([float(r) for r in radii], counts, seed, region, gap, key=g.key("region"))
+        z = np.zeros_like(r)
+        arrays = {"x": x, "y": y, "r": r, "vx": z, "vy": z, "omega": z}
+    t.done()
+    p = Particles(*(_readonly(arrays[c]) for c in ("x", "y", "r", "vx", "vy", "omega")), tol, generator)
+    _check_placement(p, walls, tol)
+    return p
+
+
+def _check_placement(p: Particles, walls, tol: float):
+    """Discs inside every wall; no disc-disc or disc-wall overlap beyond tol * (smaller radius)."""
+    x, y, r = p.x, p.y, p.r
+    for w in walls:
+        d = (x - w.point[0]) * w.normal[0] + (y - w.point[1]) * w.normal[1]
+        outside = np.nonzero(d <= 0.0)[0]
+        if outside.size:
+            i = int(outside[0])
+            raise CaseError(f"particles[{i}]", {"x": float(x[i]), "y": float(y[i])},
+                            f"a disc centre inside wall '{w.name}' (on the side its normal points to)")
+        over = np.nonzero(r - d > tol * r)[0]
+        if over.size:
+            i = int(over[0])
+            raise CaseError(f"particles[{i}]", {"r": float(r[i]), "overlap": float(r[i] - d[i])},
+                            f"an overlap with wall '{w.name}' of at most {tol:g} x radius "
+                            f"(particles.overlap_tolerance)")
+    # pair check via a sort on x: O(N log N + pairs within reach)
+    order = np.argsort(x)
+    xs, ys, rs = x[order], y[order], r[order]
+    rmax = float(r.max())
+    for a in range(len(xs)):
+        b = a + 1
+        while b < len(xs) and xs[b] - xs[a] < rs[a] + rmax:
+            dist = math.hypot(xs[b] - xs[a], ys[b] - ys[a])
+            overlap = rs[a] + rs[b] - dist
+            if overlap > tol * min(rs[a], rs[b]):
+                i, j = int(order[a]), int(order[b])
+                raise CaseError(f"particles[{min(i, j)}]", {"with": max(i, j), "overlap": overlap},
+                                f"discs overlapping by at most {tol:g} x the smaller radius "
+                                f"(particles.overlap_tolerance)")
+            b += 1
+
+
+def _stages(items, walls, dt) -> tuple[Stage, ...]:
+    if not isinstance(items, list) or not items:
+        raise CaseError("stages", items, "a non-empty array of tables [[stages]]")
+    names = {w.name for w in walls}
+    out = []
+    current = {w.name: w.motion for w in walls}
+    for k, item in enumerate(items):
+        t = _Table(item, f"stages[{k}]")
+        name = t.string("name")
+        duration = t.number("duration", None, lo=0.0, lo_open=True, unit="s") if t.has("duration") else None
+        t.taken.add("duration")
+        until = {}
+        if t.has("until"):
+            ut = t.table("until")
+            for c in list(ut.data):
+                if c not in STAGE_CRITERIA:
+                    ut.taken.add(c)
+                    raise CaseError(ut.key(c), ut.data[c], "a stop criterion, one of " + ", ".join(STAGE_CRITERIA))
+                until[c] = ut.number(c, lo=0.0, lo_open=True)
+            ut.done()
+        if duration is None:
+            raise CaseError(t.key("duration"), None,
+                            "a positive duration in s (the stage's limit even when 'until' criteria are given)")
+        check_every = t.integer("check_every", 100, lo=1)
+        if t.has("walls"):
+            wt = t.table("walls")
+            for wname in list(wt.data):
+                if wname not in names:
+                    wt.taken.add(wname)
+                    raise CaseError(wt.key(wname), wt.data[wname], "a wall name, one of " + ", ".join(sorted(names)))
+                mt = wt.table(wname)
+                current[wname] = _motion(mt)
+                mt.done()
+            wt.done()
+        t.done()
+        out.append(Stage(name, duration, MappingProxyType(until), check_every, MappingProxyType(dict(current))))
+    return tuple(out)
+
+
+# ----------------------------------------------------------------------------- overrides
+def parse_override(text: str) -> tuple[str, Any]:
+    """'key.path=value' -> (path, value); the value is read as TOML (number, bool, string, list)."""
+    if "=" not in text:
+        raise CaseError(text, text, "an override of the form key.path=value")
+    key, value = text.split("=", 1)
+    key = key.strip()
+    try:
+        v = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        v = value.strip()
+    return key, v
+
+
+def apply_override(data: dict, key: str, value) -> None:
+    """Set a dotted key in the raw case; list items named by 'name' (walls, stages) are addressed by it."""
+    parts = key.split(".")
+    node = data
+    for k, part in enumerate(parts[:-1]):
+        nxt = node.get(part) if isinstance(node, dict) else None
+        if isinstance(node, list):
+            nxt = next((item for item in node if isinstance(item, dict) and item.get("name") == part), None)
+            if nxt is None:
+                raise CaseError(".".join(parts[:k + 1]), part, "the name of an existing item")
+        elif nxt is None:
+            nxt = node[part] = {}
+        node = nxt
+    if isinstance(node, list):
+        raise CaseError(key, value, "a key inside a named item (e.g. walls.top.motion)")
+    node[parts[-1]] = value
+
+
+# ----------------------------------------------------------------------------- entry point
+def load_case(path, overrides: list[str] | tuple[str, ...] = ()) -> Case:
+    """Read, override and validate one case file. Raises CaseError; writes nothing."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise CaseError("case file", str(path), f"a readable file ({e.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise CaseError("case file", str(path), f"valid TOML ({e})") from None
+    for ov in overrides:
+        apply_override(data, *parse_override(ov))
+    return case_from_dict(data, source=str(path))
+
+
+def case_from_dict(data: dict, source: str = "") -> Case:
+    raw = copy.deepcopy(data)
+    top = _Table(data, "")
+    ct = top.table("case")
+    name = ct.string("name")
+    description = ct.string("description", "")
+    ct.done()
+    gt = top.table("geometry")
+    thickness = gt.number("thickness", lo=0.0, lo_open=True, unit="m (C1: disc thickness)")
+    gt.done()
+    mt = top.table("material")
+    density = mt.number("density", lo=0.0, lo_open=True, unit="kg/m^3")
+    mt.done()
+    walls = _walls(top.raw("walls", []))
+    particles = _particles(top.table("particles"), density, walls)
+    effects = _effects(top.table("effects"))
+    tt = top.table("time")
+    dt = tt.number("dt", lo=0.0, lo_open=True, unit="s")
+    force_dt = tt.boolean("force", False)
+    tt.done()
+    nt = top.table("neighbours", {})
+    skin = nt.number("skin", 0.5 * float(particles.r.min()), lo=0.0, lo_open=True, unit="m")
+    nt.done()
+    ot = top.table("output", {})
+    series_every = ot.integer("series_every", 100, lo=1)
+    snapshot_every = ot.integer("snapshot_every", 0, lo=0)
+    ot.done()
+    stages = _stages(top.raw("stages"), walls, dt)
+    top.done()
+    return Case(name, description, thickness, density, particles, walls, MappingProxyType(effects), dt, force_dt,
+                skin, series_every, snapshot_every, stages, source, MappingProxyType(raw))
+
+
+# ----------------------------------------------------------------------------- writing
+def dump_toml(data: Mapping) -> str:
+    """The raw case as TOML text (tables, arrays of tables, inline scalars/lists); reads back equal."""
+    lines: list[str] = []
+
+    def scalar(v) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(scalar(x) for x in v) + "]"
+        if isinstance(v, Mapping):
+            return "{ " + ", ".join(f"{k} = {scalar(x)}" for k, x in v.items()) + " }"
+        raise TypeError(f"cannot write {type(v)} to TOML")
+
+    def is_table_array(v) -> bool:
+        return isinstance(v, list) and v and all(isinstance(x, Mapping) for x in v)
+
+    def emit(table: Mapping, prefix: str):
+        subs = []
+        for k, v in table.items():
+            if isinstance(v, Mapping) or (is_table_array(v) and prefix.count(".") < 0):
+                subs.append((k, v))
+            elif is_table_array(v) and k in ("walls", "stages") and not prefix:
+                subs.append((k, v))
+            else:
+                lines.append(f"{k} = {scalar(v)}")
+        for k, v in subs:
+            name = f"{prefix}.{k}" if prefix else k
+            if isinstance(v, Mapping):
+                lines.append("")
+                lines.append(f"[{name}]")
+                emit(v, name)
+            else:
+                for item in v:
+                    lines.append("")
+                    lines.append(f"[[{name}]]")
+                    emit(item, name)
+
+    emit(data, "")
+    return "\n".join(lines).lstrip("\n") + "\n"

@@ -1,0 +1,393 @@
+"""The reference engine: holds the state arrays, runs the case's stages, writes the results.
+
+``Simulation(case)`` builds the arrays (float64, SI) and the Verlet list; ``run_case(case, out)``
+runs every stage in order with the step assembled from the listed effects (``assemble``),
+checks stop criteria between compiled chunks, writes the time series and snapshots, and keeps
+the energy account. State between steps (C10): x(n), v(n-1/2), F(n). The velocities in a case
+are whole-step values at t = 0; the engine starts from v(-dt/2) = v(0) - a(0) dt/2.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from . import assemble as asm
+from .errors import EngineFailedError
+from .neighbours import INFO_NEED_CELLS, INFO_NEED_PAIRS, INFO_STATUS, STATUS_GROW, STATUS_NONFINITE, build_verlet
+from .timestep import check_time_step
+
+
+@njit(cache=True)
+def _kinetic(vel, omega, force, torque, mass, inertia, dt, g, rotation):
+    """Kinetic energy at step n with the whole-step velocity v(n) = v(n-1/2) + a(n) dt/2 (never negative)."""
+    et = 0.0
+    er = 0.0
+    for i in range(vel.shape[0]):
+        vx = vel[i, 0] + 0.5 * dt * force[i, 0] / mass[i]
+        vy = vel[i, 1] + 0.5 * dt * (force[i, 1] / mass[i] - g)
+        et += 0.5 * mass[i] * (vx * vx + vy * vy)
+        if rotation:
+            w = omega[i] + 0.5 * dt * torque[i] / inertia[i]
+            er += 0.5 * inertia[i] * w * w
+    return et, er
+
+
+@njit(cache=True)
+def _spring_energy(hist, n_rows, kn, kt, total_form, tangential):
+    en = 0.0
+    ek = 0.0
+    count = 0
+    for h in range(n_rows):
+        ov = hist[h, asm.H_OUT_OV]
+        if ov > 0.0:
+            count += 1
+            if total_form:
+                en += 0.5 * kn * ov * ov
+            else:
+                en += 0.5 * hist[h, asm.H_FN] * hist[h, asm.H_FN] / kn
+            if tangential:
+                ek += 0.5 * hist[h, asm.H_FT] * hist[h, asm.H_FT] / kt
+    return en, ek, count
+
+
+@dataclass
+class StageReport:
+    name: str
+    steps: int
+    t_end: float
+    reason: str              # 'duration' or the criteria that ended it
+    wall_time_s: float
+
+
+class Simulation:
+    """State of one reference run. Arrays are allocated once; the step never allocates."""
+
+    def __init__(self, case, force_dt: bool = False):
+        self.case = case
+        self.dt_crit = check_time_step(case, force_dt)
+        p = case.particles
+        n, nw = p.n, len(case.walls)
+        self.n, self.nw = n, nw
+        self.pos = np.column_stack([p.x, p.y]).astype(np.float64)
+        self.vel = np.column_stack([p.vx, p.vy]).astype(np.float64)
+        self.omega = np.array(p.omega, dtype=np.float64)
+        self.theta = np.zeros(n)
+        self.rad = np.array(p.r, dtype=np.float64)
+        self.mass = case.mass()
+        self.inertia = case.inertia()
+        self.inv_m = 1.0 / self.mass
+        self.inv_I = 1.0 / self.inertia
+        self.force = np.zeros((n, 2))
+        self.torque = np.zeros(n)
+        self.wpoint = np.array([w.point for w in case.walls], dtype=np.float64).reshape(nw, 2)
+        self.wnormal = np.array([w.normal for w in case.walls], dtype=np.float64).reshape(nw, 2)
+        self.wvel = np.zeros((nw, 2))
+        self.wvel_prev = np.zeros((nw, 2))
+        self.fdamp = np.zeros((n, 2))
+        self.tdamp = np.zeros(n)
+        self.wdamp = np.zeros((nw, 2))
+        self.wforce = np.zeros((nw, 2))
+        self.whist = np.zeros((n * nw, asm.N_HIST))
+        self.acc = np.zeros(asm.N_ACC)
+        self.info = np.zeros(4, dtype=np.int64)
+        self.p = self._params()
+        self._alloc_lists(pairs=max(16, 4 * n), cells=max(16, 4 * n))
+        self.ref_pos = np.zeros_like(self.pos)
+        self._rebuild()
+        self.step = 0
+        self.t = 0.0
+        self.y0 = self.pos[:, 1].copy()
+        self.stage_name = ""
+        self._set_motions({w.name: w.motion for w in case.walls})
+        self.wvel_prev[:] = self.wvel
+        self._start_half_step()
+        self.e0 = None
+        self.e0 = self.energies()["e_total"]
+
+    # -------------------------------------------------------------- set-up
+    def _params(self) -> np.ndarray:
+        c = self.case
+        p = np.zeros(asm.N_PARAMS)
+        p[asm.P_DT] = c.dt
+        p[asm.P_G] = c.param("gravity", "g") if c.has("gravity") else 0.0
+        p[asm.P_KN] = c.param("normal_spring", "kn")
+        if c.has("tangential_spring"):
+            p[asm.P_KT] = c.param("tangential_spring", "kt")
+        if c.has("dashpots"):
+            p[asm.P_CN] = c.param("dashpots", "beta") * p[asm.P_KN]
+            p[asm.P_CT] = c.param("dashpots", "beta") * p[asm.P_KT]
+        if c.has("coulomb"):
+            p[asm.P_TANPHI] = math.tan(math.radians(c.param("coulomb", "phi_deg")))
+            p[asm.P_COH] = c.param("coulomb", "cohesion")
+            p[asm.P_TANPHI_W] = math.tan(math.radians(c.param("coulomb", "wall_phi_deg")))
+            p[asm.P_COH_W] = c.param("coulomb", "wall_cohesion")
+        p[asm.P_SKIN] = c.skin
+        return p
+
+    def _alloc_lists(self, pairs: int, cells: int, keep: bool = False):
+        n = self.n
+        old = (self.start, self.nbr, self.hist) if keep else None
+        self.start = np.zeros(n + 1, dtype=np.int64)
+        self.nbr = np.zeros(pairs, dtype=np.int64)
+        self.hist = np.zeros((pairs, asm.N_HIST))
+        if old is not None:
+            self.start[:] = old[0]
+            m = old[0][-1]
+            self.nbr[:m] = old[1][:m]
+            self.hist[:m] = old[2][:m]
+        self.start2 = np.zeros(n + 1, dtype=np.int64)
+        self.nbr2 = np.zeros(pairs, dtype=np.int64)
+        self.hist2 = np.zeros((pairs, asm.N_HIST))
+        self.cell_head = np.zeros(cells, dtype=np.int64)
+        self.cell_next = np.zeros(n, dtype=np.int64)
+
+    def _rebuild(self):
+        while not build_verlet(self.pos, self.rad, self.case.skin, self.start, self.nbr, self.hist, self.start2,
+                               self.nbr2, self.hist2, self.cell_head, self.cell_next, self.ref_pos, self.info):
+            if self.info[INFO_STATUS] == STATUS_NONFINITE:
+                raise EngineFailedError(f"non-finite position at step {self.step} while building the neighbour list")
+            pairs = max(self.nbr.shape[0], int(1.5 * self.info[INFO_NEED_PAIRS]) + 16)
+            cells = max(self.cell_head.shape[0], int(1.5 * self.info[INFO_NEED_CELLS]) + 16)
+            self._alloc_lists(pairs, cells, keep=True)
+
+    def _set_motions(self, motions):
+        """Wall motions for a stage: prescribed velocities set, servo walls listed, the step re-assembled."""
+        names = [w.name for w in self.case.walls]
+        moving, servo, target, gain, vmax = [], [], [], [], []
+        for k, name in enumerate(names):
+            m = motions[name]
+            if m.kind == "fixed":
+                self.wvel[k] = 0.0
+            elif m.kind == "velocity":
+                self.wvel[k] = m.velocity
+                moving.append(k)
+            else:
+                moving.append(k)
+                servo.append(k)
+                target.append(m.target_force)
+                gain.append(m.gain)
+                vmax.append(m.v_max)
+        self.moving = np.array(moving, dtype=np.int64)
+        self.servo = np.array(servo, dtype=np.int64)
+        self.starget = np.array(target, dtype=np.float64)
+        self.sgain = np.array(gain, dtype=np.float64)
+        self.svmax = np.array(vmax, dtype=np.float64)
+        self.plan = asm.plan(self.case, motions)
+        self.kernel = asm.compile_step(self.plan)
+        self._call_chunk(0)          # compile (or load from numba's cache) now, not inside a timed stage
+
+    def _forces(self):
+        self.kernel.forces(self.p, self.pos, self.vel, self.omega, self.force, self.torque, self.rad, self.start,
+                           self.nbr, self.hist, self.wpoint, self.wnormal, self.wvel, self.wforce, self.whist,
+                           self.acc, self.fdamp, self.tdamp, self.wdamp)
+
+    def _start_half_step(self):
+        """F(0) with the whole-step velocities of the case, then v(-dt/2) = v(0) - a(0) dt/2."""
+        self._forces()
+        self.acc[:] = 0.0          # the dashpot power of this evaluation belongs to no step
+        dt, g = self.case.dt, self.p[asm.P_G]
+        self.vel[:, 0] -= 0.5 * dt * self.force[:, 0] * self.inv_m
+        self.vel[:, 1] -= 0.5 * dt * (self.force[:, 1] * self.inv_m - g)
+        if self.plan.tangential:
+            self.omega -= 0.5 * dt * self.torque * self.inv_I
+
+    # -------------------------------------------------------------- stepping
+    def _call_chunk(self, nsteps: int) -> int:
+        return self.kernel.run_chunk(
+            nsteps, self.p, self.pos, self.vel, self.theta, self.omega, self.force, self.torque, self.rad,
+            self.inv_m, self.inv_I, self.start, self.nbr, self.hist, self.start2, self.nbr2, self.hist2,
+            self.cell_head, self.cell_next, self.ref_pos, self.info, self.wpoint, self.wnormal, self.wvel,
+            self.wvel_prev, self.wforce, self.whist, self.moving, self.servo, self.starget, self.sgain,
+            self.svmax, self.acc, self.fdamp, self.tdamp, self.wdamp)
+
+    def advance(self, nsteps: int) -> None:
+        """Advance nsteps steps (compiled); grows the lists if needed; raises EngineFailedError on blow-up."""
+        left = nsteps
+        while left > 0:
+            done = self._call_chunk(left)
+            self.step += done
+            left -= done
+            status = self.info[INFO_STATUS]
+            if status == STATUS_NONFINITE:
+                bad = np.nonzero(~np.isfinite(self.pos).all(axis=1))[0]
+                who = f"disc {int(bad[0])}" if bad.size else "a disc"
+                self.t = self.step * self.case.dt
+                raise EngineFailedError(f"non-finite position of {who} at step {self.step + 1} "
+                                        f"(t = {(self.step + 1) * self.case.dt:.6g} s): the run blew up")
+            if status == STATUS_GROW:
+                # this step has kicked and drifted but not rebuilt nor evaluated forces: finish it here
+                self._rebuild()
+                self._forces()
+                self.step += 1
+                left -= 1
+        self.t = self.step * self.case.dt
+
+    # -------------------------------------------------------------- observables (only when asked)
+    def energies(self) -> dict:
+        c, pl = self.case, self.plan
+        kn, kt = self.p[asm.P_KN], self.p[asm.P_KT]
+        et, er = _kinetic(self.vel, self.omega, self.force, self.torque, self.mass, self.inertia, c.dt,
+                          self.p[asm.P_G], pl.tangential)
+        en1, ek1, n1 = _spring_energy(self.hist, self.start[-1], kn, kt, pl.normal_form == "total", pl.tangential)
+        en2, ek2, n2 = _spring_energy(self.whist, self.whist.shape[0], kn, kt, pl.normal_form == "total",
+                                      pl.wall_tangential)
+        wg = float(np.sum(self.mass * self.p[asm.P_G] * (self.y0 - self.pos[:, 1])))
+        e = {"e_kin_trans": et, "e_kin_rot": er, "e_spring_n": en1 + en2, "e_spring_t": ek1 + ek2,
+             "w_gravity": wg, "w_walls": self.acc[asm.A_WALLWORK], "d_dashpot": self.acc[asm.A_DASH],
+             "d_slip": self.acc[asm.A_SLIP], "d_break": self.acc[asm.A_BREAK]}
+        e["e_total"] = et + er + en1 + en2 + ek1 + ek2
+        e["n_contacts"] = n1 + n2
+        if self.e0 is not None:
+            e["e_balance_error"] = (e["e_total"] - self.e0 - wg - e["w_walls"]
+                                    + e["d_dashpot"] + e["d_slip"] + e["d_break"])
+        return e
+
+    def kinetic_energy(self) -> float:
+        e = self.energies()
+        return e["e_kin_trans"] + e["e_kin_rot"]
+
+    def energy_scale(self, e: dict) -> float:
+        """A magnitude to judge the balance error against: the largest term of the account."""
+        return max(abs(self.e0), abs(e["e_total"]), abs(e["w_gravity"]), abs(e["w_walls"]),
+                   e["d_dashpot"] + e["d_slip"] + e["d_break"], 1e-300)
+
+    def whole_step_velocity(self) -> tuple[np.ndarray, np.ndarray]:
+        """v(n) = v(n-1/2) + a(n) dt/2 and the same for the spin."""
+        dt = self.case.dt
+        v = self.vel.copy()
+        v[:, 0] += 0.5 * dt * self.force[:, 0] * self.inv_m
+        v[:, 1] += 0.5 * dt * (self.force[:, 1] * self.inv_m - self.p[asm.P_G])
+        w = self.omega + (0.5 * dt * self.torque * self.inv_I if self.plan.tangential else 0.0)
+        return v, w
+
+    def particles_table(self) -> dict:
+        v, w = self.whole_step_velocity()
+        return {"id": np.arange(self.n), "x": self.pos[:, 0], "y": self.pos[:, 1], "r": self.rad,
+                "vx": v[:, 0], "vy": v[:, 1], "omega": w, "theta": self.theta}
+
+    def contacts_table(self) -> dict:
+        """Contacts with overlap > 0 at step n, with the forces of the last evaluation."""
+        m = self.start[-1]
+        rows_i = np.repeat(np.arange(self.n), np.diff(self.start))
+        h = self.hist[:m]
+        sel = h[:, asm.H_OUT_OV] > 0.0
+        i, j = rows_i[sel], self.nbr[:m][sel]
+        d = self.pos[j] - self.pos[i]
+        dist = np.hypot(d[:, 0], d[:, 1])
+        nx, ny = d[:, 0] / dist, d[:, 1] / dist
+        wh = self.whist
+        wsel = wh[:, asm.H_OUT_OV] > 0.0
+        idx = np.nonzero(wsel)[0]
+        wi, ww = idx // max(self.nw, 1), idx % max(self.nw, 1)
+        return {"i": np.concatenate([i, wi]), "j": np.concatenate([j, -ww - 1]),
+                "nx": np.concatenate([nx, -self.wnormal[ww, 0]]), "ny": np.concatenate([ny, -self.wnormal[ww, 1]]),
+                "fn": np.concatenate([h[sel, asm.H_OUT_FN], wh[wsel, asm.H_OUT_FN]]),
+                "ft": np.concatenate([h[sel, asm.H_OUT_FT], wh[wsel, asm.H_OUT_FT]]),
+                "overlap": np.concatenate([h[sel, asm.H_OUT_OV], wh[wsel, asm.H_OUT_OV]])}
+
+    def series_row(self, e: dict | None = None) -> list:
+        from .results import ENERGY_COLUMNS
+        e = e or self.energies()
+        row = [self.step, self.t, self.stage_name]
+        for k in range(self.nw):
+            row += [self.wpoint[k, 0], self.wpoint[k, 1], self.wforce[k, 0], self.wforce[k, 1]]
+        return row + [e["n_contacts"]] + [e[c] for c in ENERGY_COLUMNS]
+
+    # -------------------------------------------------------------- stages
+    def criteria_met(self, until) -> bool:
+        for name, value in until.items():
+            if name == "kinetic_energy_below" and not self.kinetic_energy() < value:
+                return False
+        return True
+
+    def run_stage(self, stage, writer=None, progress=None) -> StageReport:
+        c = self.case
+        self.stage_name = stage.name
+        self._set_motions(stage.walls)
+        t0 = time.perf_counter()
+        first = self.step
+        total = int(math.ceil(stage.duration / c.dt - 1e-9))
+        reason = "duration"
+        done = 0
+        while done < total:
+            k = total - done
+            k = min(k, c.series_every - self.step % c.series_every)
+            if stage.until:
+                k = min(k, stage.check_every - done % stage.check_every)
+            if c.snapshot_every:
+                k = min(k, c.snapshot_every - self.step % c.snapshot_every)
+            self.advance(k)
+            done += k
+            if writer is not None and self.step % c.series_every == 0:
+                writer.series(self.series_row())
+            if writer is not None and c.snapshot_every and self.step % c.snapshot_every == 0:
+                self.write_snapshot(writer, "periodic")
+            if progress is not None:
+                progress(self, stage, done, total)
+            if stage.until and done % stage.check_every == 0 and self.criteria_met(stage.until):
+                reason = "criteria met: " + ", ".join(f"{k} {v:g}" for k, v in stage.until.items())
+                break
+        if writer is not None:
+            if self.step % c.series_every != 0:
+                writer.series(self.series_row())
+            self.write_snapshot(writer, f"end of {stage.name}")
+        return StageReport(stage.name, self.step - first, self.t, reason, time.perf_counter() - t0)
+
+    def write_snapshot(self, writer, label: str) -> int:
+        return writer.snapshot(self.step, self.t, self.stage_name, label, self.particles_table(),
+                               self.contacts_table())
+
+
+def run_case(case, out_dir, command=None, force_dt: bool = False, progress=None, case_text: str | None = None):
+    """Run all stages of a case into ``out_dir`` in the common result format. Returns the meta dict."""
+    import numba
+    from . import __version__
+    from .results import RunWriter
+    t_start = time.perf_counter()
+    sim = Simulation(case, force_dt=force_dt)      # raises TimeStepError before anything is written
+    meta = {
+        "case_name": case.name, "case_file": case.source, "case": case.raw,
+        "engine": {"name": "reference", "version": __version__, "numba": numba.__version__,
+                   "numpy": np.__version__, "python": sys.version.split()[0]},
+        "command": command if command is not None else sys.argv,
+        "dt": case.dt, "dt_crit": sim.dt_crit, "n_particles": sim.n, "thickness": case.thickness,
+        "density": case.density,
+        "walls": [{"name": w.name, "point": w.point, "normal": w.normal} for w in case.walls],
+        "effects": {k: dict(v.params) for k, v in case.effects.items()},
+        "velocity_convention": "whole-step",
+    }
+    writer = RunWriter(out_dir, meta, case_text if case_text is not None else _case_text(case), 
+                       [w.name for w in case.walls])
+    writer.series(sim.series_row())
+    writer_snap_label = "initial"
+    sim.stage_name = case.stages[0].name
+    sim.write_snapshot(writer, writer_snap_label)
+    reports = []
+    try:
+        for stage in case.stages:
+            reports.append(sim.run_stage(stage, writer, progress))
+    except KeyboardInterrupt:
+        writer.finish("interrupted", steps=sim.step, error="interrupted by the user",
+                      wall_time_s=time.perf_counter() - t_start)
+        raise
+    except EngineFailedError as e:
+        writer.finish("failed", steps=sim.step, error=str(e), wall_time_s=time.perf_counter() - t_start)
+        raise
+    e = sim.energies()
+    wall = time.perf_counter() - t_start
+    writer.finish("complete", steps=sim.step, t_end=sim.t, wall_time_s=wall,
+                  step_time_us=1e6 * sum(r.wall_time_s for r in reports) / max(sim.step, 1),
+                  stages=[r.__dict__ for r in reports], plan=sim.plan.effects(),
+                  energy={"balance_error_J": e["e_balance_error"],
+                          "balance_error_rel": e["e_balance_error"] / sim.energy_scale(e)})
+    return writer.meta
+
+
+def _case_text(case) -> str:
+    import json
+    return "# case as run (JSON of the validated TOML tables)\n# " + json.dumps(dict(case.raw), default=str) + "\n"

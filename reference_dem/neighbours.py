@@ -1,0 +1,118 @@
+"""Neighbour search: a Verlet list with skin, built with a cell list (O(N)).
+
+Pairs (i < j) whose centre distance is below r_i + r_j + skin are listed in CSR form
+(``start[i] .. start[i+1]`` index ``nbr``), with j sorted inside each row so that a rebuild can
+carry each pair's contact history (``hist`` rows) over by a linear merge. The list is rebuilt
+when any disc has moved more than skin/2 since the last build (then no contact can be missed).
+All arrays are preallocated; a build that needs more room reports it instead of allocating.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# info[] slots written by build_verlet
+INFO_STATUS, INFO_NEED_PAIRS, INFO_NEED_CELLS, INFO_BUILDS = 0, 1, 2, 3
+STATUS_OK, STATUS_GROW, STATUS_NONFINITE = 0, 1, 2
+
+
+@njit(cache=True)
+def needs_rebuild(pos, ref_pos, half_skin):
+    lim = half_skin * half_skin
+    for i in range(pos.shape[0]):
+        dx = pos[i, 0] - ref_pos[i, 0]
+        dy = pos[i, 1] - ref_pos[i, 1]
+        if dx * dx + dy * dy > lim:
+            return True
+    return False
+
+
+@njit(cache=True)
+def build_verlet(pos, rad, skin, start, nbr, hist, start2, nbr2, hist2, cell_head, cell_next, ref_pos, info):
+    """Rebuild the list in place. Returns True on success; False (info says what size is needed) otherwise."""
+    n = pos.shape[0]
+    rmax = 0.0
+    x0 = np.inf
+    y0 = np.inf
+    x1 = -np.inf
+    y1 = -np.inf
+    for i in range(n):
+        rmax = max(rmax, rad[i])
+        x0 = min(x0, pos[i, 0])
+        y0 = min(y0, pos[i, 1])
+        x1 = max(x1, pos[i, 0])
+        y1 = max(y1, pos[i, 1])
+    if not (np.isfinite(x0) and np.isfinite(x1) and np.isfinite(y0) and np.isfinite(y1)):
+        info[INFO_STATUS] = STATUS_NONFINITE
+        return False
+    cell = 2.0 * rmax + skin
+    ncx = int((x1 - x0) / cell) + 1
+    ncy = int((y1 - y0) / cell) + 1
+    if ncx * ncy > cell_head.shape[0]:
+        info[INFO_STATUS] = STATUS_GROW
+        info[INFO_NEED_CELLS] = ncx * ncy
+        return False
+    for c in range(ncx * ncy):
+        cell_head[c] = -1
+    for i in range(n):
+        c = int((pos[i, 0] - x0) / cell) * ncy + int((pos[i, 1] - y0) / cell)
+        cell_next[i] = cell_head[c]
+        cell_head[c] = i
+    cap = nbr2.shape[0]
+    count = 0
+    for i in range(n):
+        start2[i] = count
+        ix = int((pos[i, 0] - x0) / cell)
+        iy = int((pos[i, 1] - y0) / cell)
+        for gx in range(max(ix - 1, 0), min(ix + 2, ncx)):
+            for gy in range(max(iy - 1, 0), min(iy + 2, ncy)):
+                j = cell_head[gx * ncy + gy]
+                while j >= 0:
+                    if j > i:
+                        dx = pos[j, 0] - pos[i, 0]
+                        dy = pos[j, 1] - pos[i, 1]
+                        lim = rad[i] + rad[j] + skin
+                        if dx * dx + dy * dy < lim * lim:
+                            if count < cap:
+                                # insertion keeps the row sorted by j
+                                k = count
+                                while k > start2[i] and nbr2[k - 1] > j:
+                                    nbr2[k] = nbr2[k - 1]
+                                    k -= 1
+                                nbr2[k] = j
+                            count += 1
+                    j = cell_next[j]
+    start2[n] = count
+    if count > cap:
+        info[INFO_STATUS] = STATUS_GROW
+        info[INFO_NEED_PAIRS] = count
+        return False
+    # carry history over: both rows are sorted by j
+    ncol = hist.shape[1]
+    for i in range(n):
+        ko = start[i]
+        ko_end = start[i + 1]
+        for k in range(start2[i], start2[i + 1]):
+            j = nbr2[k]
+            while ko < ko_end and nbr[ko] < j:
+                ko += 1
+            if ko < ko_end and nbr[ko] == j:
+                for c in range(ncol):
+                    hist2[k, c] = hist[ko, c]
+            else:
+                for c in range(ncol):
+                    hist2[k, c] = 0.0
+    for i in range(n + 1):
+        start[i] = start2[i]
+    for k in range(count):
+        nbr[k] = nbr2[k]
+        for c in range(ncol):
+            hist[k, c] = hist2[k, c]
+    for i in range(n):
+        ref_pos[i, 0] = pos[i, 0]
+        ref_pos[i, 1] = pos[i, 1]
+    info[INFO_BUILDS] += 1
+    info[INFO_STATUS] = STATUS_OK
+    return True

@@ -1,0 +1,152 @@
+"""The common result format: one run directory, written by every engine, read with pandas.
+
+Layout (see ARCHITECTURE.md for every column):
+    meta.json       run metadata; ``status`` is 'running' until the run ends, then 'complete',
+                    'failed' or 'interrupted'. Only 'complete' runs are read as results.
+    case.toml       the case as run (overrides applied)
+    series.csv      time series: walls (position, force of the discs on the wall), energies
+    snapshots.csv   index of snapshots (snapshot, step, t, stage, label)
+    particles.csv   per snapshot: id, x, y, r, vx, vy, omega, theta
+    contacts.csv    per snapshot: i, j (j < 0: wall -j-1), nx, ny, fn, ft, overlap
+Sign conventions: n points from body i to body j; fn (along n) and ft (along t = n rotated
++90 deg) are the force on body j, body i gets the opposite. For wall contacts i is the disc and
+n points from the disc towards the wall. Velocities are whole-step values.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ResultError
+
+FORMAT_VERSION = 1
+PARTICLE_COLUMNS = ["snapshot", "id", "x", "y", "r", "vx", "vy", "omega", "theta"]
+CONTACT_COLUMNS = ["snapshot", "i", "j", "nx", "ny", "fn", "ft", "overlap"]
+SNAPSHOT_COLUMNS = ["snapshot", "step", "t", "stage", "label"]
+ENERGY_COLUMNS = ["e_kin_trans", "e_kin_rot", "e_spring_n", "e_spring_t", "w_gravity", "w_walls",
+                  "d_dashpot", "d_slip", "d_break", "e_balance_error"]
+RESULT_FILES = ("meta.json", "case.toml", "series.csv", "snapshots.csv", "particles.csv", "contacts.csv")
+
+
+def series_columns(wall_names) -> list[str]:
+    cols = ["step", "t", "stage"]
+    for w in wall_names:
+        cols += [f"wall_{w}_x", f"wall_{w}_y", f"wall_{w}_fx", f"wall_{w}_fy"]
+    return cols + ["n_contacts"] + ENERGY_COLUMNS
+
+
+def _atomic_json(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=_jsonable))
+    os.replace(tmp, path)
+
+
+def _jsonable(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if hasattr(o, "items"):
+        return dict(o.items())
+    if isinstance(o, tuple):
+        return list(o)
+    raise TypeError(f"not JSON-serialisable: {type(o)}")
+
+
+class RunWriter:
+    """Streams one run into ``out_dir``. Until ``finish('complete')`` the run reads as incomplete."""
+
+    def __init__(self, out_dir, meta: dict, case_text: str, wall_names):
+        self.dir = Path(out_dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        meta_path = self.dir / "meta.json"
+        if meta_path.exists():            # a previous run here: mark it gone before touching its files
+            meta_path.unlink()
+        for name in RESULT_FILES[1:]:
+            (self.dir / name).unlink(missing_ok=True)
+        self.meta = dict(meta, status="running", format_version=FORMAT_VERSION,
+                         started=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+        _atomic_json(meta_path, self.meta)
+        (self.dir / "case.toml").write_text(case_text)
+        self._files, self._writers = {}, {}
+        for key, cols in (("series", series_columns(wall_names)), ("snapshots", SNAPSHOT_COLUMNS),
+                          ("particles", PARTICLE_COLUMNS), ("contacts", CONTACT_COLUMNS)):
+            f = open(self.dir / f"{key}.csv", "w", newline="")
+            w = csv.writer(f)
+            w.writerow(cols)
+            self._files[key], self._writers[key] = f, w
+        self.n_snapshots = 0
+
+    def series(self, values: list) -> None:
+        self._writers["series"].writerow([_fmt(v) for v in values])
+
+    def snapshot(self, step: int, t: float, stage: str, label: str, particles: dict, contacts: dict) -> int:
+        k = self.n_snapshots
+        self._writers["snapshots"].writerow([k, step, _fmt(t), stage, label])
+        n = len(particles["id"])
+        cols = [particles[c] for c in PARTICLE_COLUMNS[1:]]
+        self._writers["particles"].writerows([k] + [_fmt(c[r]) for c in cols] for r in range(n))
+        m = len(contacts["i"])
+        ccols = [contacts[c] for c in CONTACT_COLUMNS[1:]]
+        self._writers["contacts"].writerows([k] + [_fmt(c[r]) for c in ccols] for r in range(m))
+        for f in self._files.values():
+            f.flush()
+        self.n_snapshots += 1
+        return k
+
+    def flush(self) -> None:
+        for f in self._files.values():
+            f.flush()
+
+    def finish(self, status: str, **extra) -> None:
+        for f in self._files.values():
+            f.close()
+        self.meta.update(extra, status=status, finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+        _atomic_json(self.dir / "meta.json", self.meta)
+
+
+def _fmt(v):
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    if isinstance(v, np.integer):
+        return int(v)
+    return v
+
+
+@dataclass
+class RunResult:
+    dir: Path
+    meta: dict
+    series: "object"
+    snapshots: "object"
+    particles: "object"
+    contacts: "object"
+
+    def snapshot(self, k: int):
+        """(particles, contacts) DataFrames of snapshot k."""
+        return (self.particles[self.particles.snapshot == k].reset_index(drop=True),
+                self.contacts[self.contacts.snapshot == k].reset_index(drop=True))
+
+
+def load_run(out_dir, allow_incomplete: bool = False) -> RunResult:
+    """Read a run directory. Raises ResultError unless its status is 'complete' (or allow_incomplete)."""
+    import pandas as pd
+    d = Path(out_dir)
+    meta_path = d / "meta.json"
+    if not meta_path.exists():
+        raise ResultError(f"{d}: no meta.json: not a run directory, or a run that never started")
+    meta = json.loads(meta_path.read_text())
+    if meta.get("status") != "complete" and not allow_incomplete:
+        raise ResultError(f"{d}: run status is '{meta.get('status')}', not 'complete'"
+                          + (f" ({meta['error']})" if meta.get("error") else ""))
+    try:
+        frames = {k: pd.read_csv(d / f"{k}.csv") for k in ("series", "snapshots", "particles", "contacts")}
+    except (OSError, pd.errors.ParserError) as e:
+        raise ResultError(f"{d}: unreadable result file: {e}") from None
+    return RunResult(d, meta, frames["series"], frames["snapshots"], frames["particles"], frames["contacts"])

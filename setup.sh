@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Set up crossdem on a fresh Debian machine and run the tests or the main job.
+#   bash setup.sh test   # system packages (YADE, LIGGGHTS), a venv in .venv, then the test suite
+#   bash setup.sh main   # the same set-up, then the main job on the reference engine
+set -euo pipefail
+cd "$(dirname "$0")"
+mode="${1:-test}"
+SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+export DEBIAN_FRONTEND=noninteractive
+if command -v apt-get >/dev/null 2>&1; then
+  $SUDO apt-get update -q
+  $SUDO apt-get install -y -q --no-install-recommends python3 python3-venv python3-pip yade liggghts openmpi-bin
+fi
+[ -x .venv/bin/python ] || python3 -m venv .venv
+.venv/bin/python -m pip install -q --upgrade pip
+.venv/bin/python -m pip install -q -e '.[test]'
+case "$mode" in
+  test) .venv/bin/python -m pytest -q ;;
+  main) .venv/bin/crossdem run cases/two_disc_impact.toml --out runs/two_disc_impact ;;
+  *) echo "usage: bash setup.sh [test|main]" >&2; exit 2 ;;
+esac
