@@ -116,21 +116,28 @@ def _contact_block(pl: Plan, wall: bool) -> str:
         L.append("fdt = 0.0")
     if tang:
         L.append("vt = vrx * (-ny) + vry * nx + wsum             # tangential relative velocity")
-        L.append("hist[h, H_FT] += kt * vt * dt                  # eq. (2): incremental tangential spring")
-        L.append("ft = hist[h, H_FT]")
+        L.append("ft0 = hist[h, H_FT]")
+        L.append("ft = ft0 + kt * vt * dt                        # eq. (2): incremental tangential spring")
         if pl.coulomb:
             L.append(f"cap = p[{tanphi}] * fn + p[{coh}]             # slip law: Fn tan(phi) + C (C9)")
             L.append("if abs(ft) > cap:")
-            L.append("    acc[A_SLIP] += 0.5 * (ft * ft - cap * cap) / kt")
-            L.append("    ft = cap if ft > 0.0 else -cap")
-            L.append("    hist[h, H_FT] = ft                         # history rescaled to the cap")
+            L.append("    ft = cap if ft > 0.0 else -cap             # elastic part (the history) rescaled to the cap")
+            L.append("    # dissipated = work done on the spring over the step - change of its stored energy")
+            L.append("    acc[A_SLIP] += 0.5 * (ft0 + ft) * vt * dt - 0.5 * (ft * ft - ft0 * ft0) / kt")
+            L.append("    hist[h, H_FT] = ft")
             if pl.dashpots:
                 L.append("else:")
+                L.append("    hist[h, H_FT] = ft")
                 L.append("    fdt = ct * vt                              # eq. (4): tangential dashpot, while sticking")
                 L.append("    ft += fdt")
-        elif pl.dashpots:
-            L.append("fdt = ct * vt                                  # eq. (4): tangential dashpot")
-            L.append("ft += fdt")
+            else:
+                L.append("else:")
+                L.append("    hist[h, H_FT] = ft")
+        else:
+            L.append("hist[h, H_FT] = ft")
+            if pl.dashpots:
+                L.append("fdt = ct * vt                                  # eq. (4): tangential dashpot")
+                L.append("ft += fdt")
     else:
         L.append("ft = 0.0")
     L.append("hist[h, H_OUT_FN] = fn")
