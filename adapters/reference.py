@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from reference_dem.effects import EFFECTS
-from reference_dem.engine import run_case
+from reference_dem.engine import run_protocol
 
 from .base import Adapter
 
@@ -12,5 +12,7 @@ class ReferenceAdapter(Adapter):
     supported_effects = frozenset(EFFECTS)
 
     def run(self, case, out_dir, force_dt: bool = False, progress=None, command=None, case_text=None) -> dict:
+        """Run the case (and its branches); returns {run name: meta}."""
         self.check(case)
-        return run_case(case, out_dir, command=command, force_dt=force_dt, progress=progress, case_text=case_text)
+        return run_protocol(case, out_dir, command=command, force_dt=force_dt, progress=progress,
+                            case_text=case_text)

@@ -34,9 +34,12 @@ class Progress:
         ke = sim.kinetic_energy()
         self.stream.write(f"\r[{stage.name}] step {done}/{total} ({100.0 * done / max(total, 1):5.1f} %)  "
                           f"t = {sim.t:.4f} s  KE = {ke:.3e} J  {now - self.t0:7.1f} s elapsed ")
-        if done >= total:
-            self.stream.write("\n")
         self.stream.flush()
+
+    def stage_done(self, sim, stage, reason):
+        if not self.quiet:
+            self.stream.write(f"\n[{stage.name}] ended at t = {sim.t:.4f} s after {reason}\n")
+            self.stream.flush()
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -85,18 +88,23 @@ def cmd_run(args) -> int:
         return EXIT_BAD_INPUT
     out = Path(args.out) if args.out else Path("runs") / case.name
     try:
-        meta = adapter.run(case, out, force_dt=args.force, progress=Progress(quiet=args.quiet),
-                           command=["crossdem"] + sys.argv[1:], case_text=dump_toml(case.raw))
+        metas = adapter.run(case, out, force_dt=args.force, progress=Progress(quiet=args.quiet),
+                            command=["crossdem"] + sys.argv[1:], case_text=dump_toml(case.raw))
     except KeyboardInterrupt:
-        _error(f"interrupted; {out} is marked 'interrupted'")
+        _error(f"interrupted; the run in {out} is marked 'interrupted'")
         return 130
     except CrossdemError as e:
-        _error(f"{e} ({out} is marked 'failed')")
+        _error(f"{e} (the run in {out} is marked 'failed')")
         return EXIT_FAILED
-    en = meta.get("energy", {})
-    print(f"{case.name}: {meta['steps']} steps, t = {meta['t_end']:.6g} s, wall time {meta['wall_time_s']:.2f} s "
-          f"({meta['step_time_us']:.2f} us/step), energy balance error {en.get('balance_error_rel', 0):.2e} "
-          f"(relative) -> {out}")
+    for name, meta in metas.items():
+        en = meta.get("energy", {})
+        print(f"{name}: {meta['steps']} steps, t = {meta['t_end']:.6g} s, wall time {meta['wall_time_s']:.2f} s "
+              f"({meta['step_time_us']:.2f} us/step), energy balance error {en.get('balance_error_rel', 0):.2e} "
+              f"(relative)")
+    if case.branches:
+        from .report import biaxial_report
+        biaxial_report(case, out, metas)
+    print(f"results in {out}")
     return EXIT_OK
 
 

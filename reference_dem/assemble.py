@@ -240,7 +240,11 @@ def step_source(pl: Plan) -> str:
             for s in range(servo.shape[0]):
                 w = servo[s]
                 fnorm = abs(wforce[w, 0] * wnormal[w, 0] + wforce[w, 1] * wnormal[w, 1])
-                v = sgain[s] * (starget[s] - fnorm)
+                target = starget[s]
+                if sscale[s, 0] >= 0:          # target_scale: F * span(a, b) / span(c, d)
+                    target *= span(wpoint, wnormal, sscale[s, 0], sscale[s, 1]) / span(wpoint, wnormal, sscale[s, 2],
+                                                                                       sscale[s, 3])
+                v = sgain[s] * (target - fnorm)
                 if v > svmax[s]:
                     v = svmax[s]
                 elif v < -svmax[s]:
@@ -270,6 +274,7 @@ def step_source(pl: Plan) -> str:
 import numpy as np
 from numba import njit
 from reference_dem.neighbours import build_verlet, needs_rebuild, STATUS_OK, STATUS_NONFINITE, INFO_STATUS
+from reference_dem.walls import span
 from reference_dem.assemble import (P_DT, P_G, P_KN, P_KT, P_CN, P_CT, P_TANPHI, P_COH, P_TANPHI_W, P_COH_W,
                                     P_SKIN, A_DASH, A_SLIP, A_BREAK, A_WALLWORK, H_FT, H_FN, H_OUT_FN,
                                     H_OUT_FT, H_OUT_OV)
@@ -309,7 +314,7 @@ def forces(p, pos, vel, omega, force, torque, rad, start, nbr, hist, wpoint, wno
 @njit(cache=True)
 def run_chunk(nsteps, p, pos, vel, theta, omega, force, torque, rad, inv_m, inv_I,
               start, nbr, hist, start2, nbr2, hist2, cell_head, cell_next, ref_pos, info,
-              wpoint, wnormal, wvel, wvel_prev, wforce, whist, moving, servo, starget, sgain, svmax, acc,
+              wpoint, wnormal, wvel, wvel_prev, wforce, whist, moving, servo, starget, sgain, svmax, sscale, acc,
               fdamp, tdamp, wdamp):
     """Advance up to nsteps steps. Returns the number of whole steps done; info[INFO_STATUS] says why it stopped."""
     n = pos.shape[0]

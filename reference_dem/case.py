@@ -30,6 +30,9 @@ class WallMotion:
     target_force: float = 0.0                   # N, for 'servo' (C11)
     gain: float = 0.0                           # m/(s N), for 'servo'
     v_max: float = 0.0                          # m/s, for 'servo'
+    # servo only: target = target_force * span(a, b) / span(c, d), spans between named walls
+    # (C5: the top platen holds F_top = F_side * W / H so that sigma1 = sigma3)
+    target_scale: tuple[str, str, str, str] | None = None
 
 
 @dataclass(frozen=True)
@@ -66,9 +69,18 @@ class Effect:
 class Stage:
     name: str
     duration: float | None                 # s; the stage ends after this time if no criterion ends it first
-    until: Mapping[str, float]             # stop criteria (all must hold), checked every check_every steps
+    until: Mapping[str, Any]               # stop criteria (all must hold), checked every check_every steps
     check_every: int
     walls: Mapping[str, WallMotion]        # wall motions in force during this stage
+    save_state: bool = False               # write the state at the stage's end as a packing file
+
+
+@dataclass(frozen=True)
+class Branch:
+    """A continuation from the state saved by the main stages, with overrides (e.g. another phi)."""
+    name: str
+    overrides: Mapping[str, Any]
+    stages: tuple                  # raw stage tables, validated in the branch case
 
 
 @dataclass(frozen=True)
@@ -86,6 +98,8 @@ class Case:
     series_every: int
     snapshot_every: int
     stages: tuple[Stage, ...]
+    specimen: Mapping[str, tuple[str, str]] | None = None     # {'axial': (bottom, top), 'lateral': (left, right)}
+    branches: tuple["Branch", ...] = ()
     source: str = ""
     raw: Mapping = field(default_factory=dict, repr=False)
 
@@ -106,6 +120,9 @@ class Case:
 
 STAGE_CRITERIA = {
     "kinetic_energy_below": "J: total kinetic energy (translation + rotation) below this value",
+    "servo_force_within": "relative error |(|F.n| - target)| / target of every servo wall below this value",
+    "axial_strain_above": "axial strain (H0 - H)/H0 since the stage start above this value (needs [specimen])",
+    "wall_force_above": "a table {wall name = N}: the normal force of the discs on each named wall above it",
 }
 
 
@@ -215,16 +232,24 @@ def _effects(t: _Table) -> dict[str, Effect]:
     return out
 
 
-def _motion(t: _Table) -> WallMotion:
+def _motion(t: _Table, wall_names) -> WallMotion:
     kind = t.string("motion", "fixed", WALL_MOTIONS)
     if kind == "fixed":
         return WallMotion("fixed")
     if kind == "velocity":
         return WallMotion("velocity", velocity=t.vector("velocity"))
+    scale = t.raw("target_scale", None)
+    if scale is not None and (not isinstance(scale, list) or len(scale) != 4
+                              or not all(isinstance(x, str) and x in wall_names for x in scale)):
+        raise CaseError(t.key("target_scale"), scale,
+                        "four wall names [a, b, c, d]: target = target_force * span(a, b) / span(c, d); walls: "
+                        + ", ".join(sorted(wall_names)))
     return WallMotion("servo",
                       target_force=t.number("target_force", lo=0.0, lo_open=True, unit="N"),
                       gain=t.number("gain", lo=0.0, lo_open=True, unit="m/(s N)"),
-                      v_max=t.number("v_max", lo=0.0, lo_open=True, unit="m/s"))
+                      v_max=t.number("v_max", lo=0.0, lo_open=True, unit="m/s"),
+                      target_scale=tuple(scale) if scale is not None else None)
+
 
 
 def _walls(items) -> tuple[Wall, ...]:
@@ -242,19 +267,28 @@ def _walls(items) -> tuple[Wall, ...]:
         norm = math.hypot(*normal)
         if abs(norm - 1.0) > 1e-9:
             raise CaseError(t.key("normal"), list(normal), "a unit vector (length 1) pointing into the domain")
-        motion = _motion(t)
+        walls.append((t, name, point, normal))
+    out = []
+    for t, name, point, normal in walls:      # names first, so that a servo's target_scale may name any wall
+        motion = _motion(t, names)
         t.done()
-        walls.append(Wall(name, point, normal, motion))
-    return tuple(walls)
+        out.append(Wall(name, point, normal, motion))
+    return tuple(out)
 
 
-def _particles(t: _Table, density: float, walls) -> Particles:
+def _particles(t: _Table, density: float, walls, base_dir: Path | None = None) -> Particles:
     tol = t.number("overlap_tolerance", 0.0, lo=0.0, hi=0.5, unit="(fraction of the smaller radius)")
-    has_list, has_gen = t.has("list"), t.has("generate")
-    if has_list == has_gen:
-        raise CaseError(t.key("list"), None, "exactly one of particles.list or particles.generate")
+    has_list, has_gen, has_pack = t.has("list"), t.has("generate"), t.has("packing")
+    if has_list + has_gen + has_pack != 1:
+        raise CaseError(t.key("list"), None, "exactly one of particles.list, particles.generate, particles.packing")
     generator = None
-    if has_list:
+    check_pairs = True
+    if has_pack:
+        state = read_state(t.raw("packing"), t.key("packing"), base_dir)
+        arrays = {c: np.asarray(state["particles"][c], dtype=float) for c in ("x", "y", "r", "vx", "vy", "omega")}
+        generator = MappingProxyType({"packing": str(t.raw("packing"))})
+        check_pairs = False      # a saved state carries the overlaps of its contacts
+    elif has_list:
         items = t.raw("list")
         if not isinstance(items, list) or not items:
             raise CaseError(t.key("list"), items, "a non-empty array of {x, y, r[, vx, vy, omega]} tables")
@@ -294,11 +328,11 @@ def _particles(t: _Table, density: float, walls) -> Particles:
         arrays = {"x": x, "y": y, "r": r, "vx": z, "vy": z, "omega": z}
     t.done()
     p = Particles(*(_readonly(arrays[c]) for c in ("x", "y", "r", "vx", "vy", "omega")), tol, generator)
-    _check_placement(p, walls, tol)
+    _check_placement(p, walls, tol if check_pairs else 0.5, check_pairs)
     return p
 
 
-def _check_placement(p: Particles, walls, tol: float):
+def _check_placement(p: Particles, walls, tol: float, check_pairs: bool = True):
     """Discs inside every wall; no disc-disc or disc-wall overlap beyond tol * (smaller radius)."""
     x, y, r = p.x, p.y, p.r
     for w in walls:
@@ -314,6 +348,8 @@ def _check_placement(p: Particles, walls, tol: float):
             raise CaseError(f"particles[{i}]", {"r": float(r[i]), "overlap": float(r[i] - d[i])},
                             f"an overlap with wall '{w.name}' of at most {tol:g} x radius "
                             f"(particles.overlap_tolerance)")
+    if not check_pairs:
+        return
     # pair check via a sort on x: O(N log N + pairs within reach)
     order = np.argsort(x)
     xs, ys, rs = x[order], y[order], r[order]
@@ -349,12 +385,24 @@ def _stages(items, walls, dt) -> tuple[Stage, ...]:
                 if c not in STAGE_CRITERIA:
                     ut.taken.add(c)
                     raise CaseError(ut.key(c), ut.data[c], "a stop criterion, one of " + ", ".join(STAGE_CRITERIA))
-                until[c] = ut.number(c, lo=0.0, lo_open=True)
+                if c == "wall_force_above":
+                    ft = ut.table(c)
+                    for wname in list(ft.data):
+                        if wname not in names:
+                            ft.taken.add(wname)
+                            raise CaseError(ft.key(wname), ft.data[wname], "a wall name, one of "
+                                            + ", ".join(sorted(names)))
+                        ft.number(wname, lo=0.0, lo_open=True, unit="N")
+                    ft.done()
+                    until[c] = MappingProxyType({k: float(v) for k, v in ft.data.items()})
+                else:
+                    until[c] = ut.number(c, lo=0.0, lo_open=True)
             ut.done()
         if duration is None:
             raise CaseError(t.key("duration"), None,
                             "a positive duration in s (the stage's limit even when 'until' criteria are given)")
         check_every = t.integer("check_every", 100, lo=1)
+        save_state = t.boolean("save_state", False)
         if t.has("walls"):
             wt = t.table("walls")
             for wname in list(wt.data):
@@ -362,11 +410,12 @@ def _stages(items, walls, dt) -> tuple[Stage, ...]:
                     wt.taken.add(wname)
                     raise CaseError(wt.key(wname), wt.data[wname], "a wall name, one of " + ", ".join(sorted(names)))
                 mt = wt.table(wname)
-                current[wname] = _motion(mt)
+                current[wname] = _motion(mt, names)
                 mt.done()
             wt.done()
         t.done()
-        out.append(Stage(name, duration, MappingProxyType(until), check_every, MappingProxyType(dict(current))))
+        out.append(Stage(name, duration, MappingProxyType(until), check_every, MappingProxyType(dict(current)),
+                         save_state))
     return tuple(out)
 
 
@@ -419,8 +468,9 @@ def load_case(path, overrides: list[str] | tuple[str, ...] = ()) -> Case:
     return case_from_dict(data, source=str(path))
 
 
-def case_from_dict(data: dict, source: str = "") -> Case:
+def case_from_dict(data: dict, source: str = "", validate_branches: bool = True) -> Case:
     raw = copy.deepcopy(data)
+    base_dir = Path(source).parent if source else None
     top = _Table(data, "")
     ct = top.table("case")
     name = ct.string("name")
@@ -433,7 +483,7 @@ def case_from_dict(data: dict, source: str = "") -> Case:
     density = mt.number("density", lo=0.0, lo_open=True, unit="kg/m^3")
     mt.done()
     walls = _walls(top.raw("walls", []))
-    particles = _particles(top.table("particles"), density, walls)
+    particles = _particles(top.table("particles"), density, walls, base_dir)
     effects = _effects(top.table("effects"))
     tt = top.table("time")
     dt = tt.number("dt", lo=0.0, lo_open=True, unit="s")
@@ -447,9 +497,95 @@ def case_from_dict(data: dict, source: str = "") -> Case:
     snapshot_every = ot.integer("snapshot_every", 0, lo=0)
     ot.done()
     stages = _stages(top.raw("stages"), walls, dt)
+    specimen = None
+    if top.has("specimen"):
+        sp = top.table("specimen")
+        names = {w.name for w in walls}
+        specimen = {}
+        for k in ("axial", "lateral"):
+            v = sp.raw(k)
+            if not isinstance(v, list) or len(v) != 2 or not all(x in names for x in v):
+                raise CaseError(sp.key(k), v, "two wall names [first, second] from " + ", ".join(sorted(names)))
+            specimen[k] = tuple(v)
+        sp.done()
+        specimen = MappingProxyType(specimen)
+    for st in stages:
+        if "axial_strain_above" in st.until and specimen is None:
+            raise CaseError(f"stages.{st.name}.until.axial_strain_above", st.until["axial_strain_above"],
+                            "a [specimen] table naming the axial walls")
+    branches = []
+    for k, item in enumerate(top.raw("branches", [])):
+        bt = _Table(item, f"branches[{k}]")
+        bname = bt.string("name")
+        ov = bt.raw("set", {})
+        if not isinstance(ov, dict):
+            raise CaseError(bt.key("set"), ov, "a table of dotted keys and values")
+        bstages = bt.raw("stages")
+        bt.done()
+        branches.append(Branch(bname, MappingProxyType(dict(ov)), tuple(bstages) if isinstance(bstages, list)
+                               else bstages))
+    if branches and not any(st.save_state for st in stages):
+        raise CaseError("branches", [b.name for b in branches], "a main stage with save_state = true to start from")
     top.done()
-    return Case(name, description, thickness, density, particles, walls, MappingProxyType(effects), dt, force_dt,
-                skin, series_every, snapshot_every, stages, source, MappingProxyType(raw))
+    case = Case(name, description, thickness, density, particles, walls, MappingProxyType(effects), dt, force_dt,
+                skin, series_every, snapshot_every, stages, specimen, tuple(branches), source, MappingProxyType(raw))
+    if validate_branches:
+        for b in case.branches:    # bad input in a branch is reported now, before anything runs
+            branch_case(case, b, state_of_case(case))
+    return case
+
+
+# ----------------------------------------------------------------------------- states and branches
+STATE_FORMAT = "crossdem-state-1"
+
+
+def state_of_case(case: Case) -> dict:
+    """The case's own initial particles and walls, in the state-file layout."""
+    p = case.particles
+    return {"format": STATE_FORMAT,
+            "particles": {c: getattr(p, c).tolist() for c in ("x", "y", "r", "vx", "vy", "omega")},
+            "walls": [{"name": w.name, "point": list(w.point), "normal": list(w.normal)} for w in case.walls]}
+
+
+def read_state(path, key: str = "particles.packing", base_dir: Path | None = None) -> dict:
+    """Read a state (packing) file written by a run: particles and wall positions."""
+    import json
+    pth = Path(path)
+    if base_dir is not None and not pth.is_absolute() and not pth.exists():
+        pth = base_dir / pth
+    try:
+        state = json.loads(pth.read_text())
+    except (OSError, ValueError) as e:
+        raise CaseError(key, str(path), f"a readable state file ({e})") from None
+    if state.get("format") != STATE_FORMAT:
+        raise CaseError(key, str(path), f"a state file of format '{STATE_FORMAT}'")
+    return state
+
+
+def branch_case(case: Case, branch: Branch, state: dict, state_path: str | None = None) -> Case:
+    """The case a branch runs: the main case's tables, particles and walls from the state, the branch's
+    overrides and stages. Errors name the branch."""
+    raw = copy.deepcopy(dict(case.raw))
+    raw.pop("branches", None)
+    raw["case"] = dict(raw.get("case", {}), name=f"{case.name}.{branch.name}")
+    if state_path is not None:
+        raw["particles"] = {"packing": str(state_path)}
+    else:
+        raw["particles"] = {"list": [dict(zip(("x", "y", "r", "vx", "vy", "omega"), row))
+                                     for row in zip(*(state["particles"][c]
+                                                      for c in ("x", "y", "r", "vx", "vy", "omega")))],
+                            "overlap_tolerance": 0.49}
+    points = {w["name"]: w["point"] for w in state["walls"]}
+    for w in raw.get("walls", []):
+        if w.get("name") in points:
+            w["point"] = list(points[w["name"]])
+    raw["stages"] = copy.deepcopy(list(branch.stages)) if isinstance(branch.stages, tuple) else branch.stages
+    for k, v in branch.overrides.items():
+        apply_override(raw, k, v)
+    try:
+        return case_from_dict(raw, source=case.source, validate_branches=False)
+    except CaseError as e:
+        raise CaseError(f"branches.{branch.name}: {e.key}", e.value, e.expected) from None
 
 
 # ----------------------------------------------------------------------------- writing

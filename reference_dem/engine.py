@@ -20,6 +20,7 @@ from . import assemble as asm
 from .errors import EngineFailedError
 from .neighbours import INFO_NEED_CELLS, INFO_NEED_PAIRS, INFO_STATUS, STATUS_GROW, STATUS_NONFINITE, build_verlet
 from .timestep import check_time_step
+from .walls import span
 
 
 @njit(cache=True)
@@ -158,7 +159,7 @@ class Simulation:
     def _set_motions(self, motions):
         """Wall motions for a stage: prescribed velocities set, servo walls listed, the step re-assembled."""
         names = [w.name for w in self.case.walls]
-        moving, servo, target, gain, vmax = [], [], [], [], []
+        moving, servo, target, gain, vmax, scale = [], [], [], [], [], []
         for k, name in enumerate(names):
             m = motions[name]
             if m.kind == "fixed":
@@ -172,11 +173,13 @@ class Simulation:
                 target.append(m.target_force)
                 gain.append(m.gain)
                 vmax.append(m.v_max)
+                scale.append([names.index(x) for x in m.target_scale] if m.target_scale else [-1, -1, -1, -1])
         self.moving = np.array(moving, dtype=np.int64)
         self.servo = np.array(servo, dtype=np.int64)
         self.starget = np.array(target, dtype=np.float64)
         self.sgain = np.array(gain, dtype=np.float64)
         self.svmax = np.array(vmax, dtype=np.float64)
+        self.sscale = np.array(scale, dtype=np.int64).reshape(len(scale), 4)
         self.plan = asm.plan(self.case, motions)
         self.kernel = asm.compile_step(self.plan)
         self._call_chunk(0)          # compile (or load from numba's cache) now, not inside a timed stage
@@ -203,7 +206,7 @@ class Simulation:
             self.inv_m, self.inv_I, self.start, self.nbr, self.hist, self.start2, self.nbr2, self.hist2,
             self.cell_head, self.cell_next, self.ref_pos, self.info, self.wpoint, self.wnormal, self.wvel,
             self.wvel_prev, self.wforce, self.whist, self.moving, self.servo, self.starget, self.sgain,
-            self.svmax, self.acc, self.fdamp, self.tdamp, self.wdamp)
+            self.svmax, self.sscale, self.acc, self.fdamp, self.tdamp, self.wdamp)
 
     def advance(self, nsteps: int) -> None:
         """Advance nsteps steps (compiled); grows the lists if needed; raises EngineFailedError on blow-up."""
@@ -299,16 +302,60 @@ class Simulation:
         return row + [e["n_contacts"]] + [e[c] for c in ENERGY_COLUMNS]
 
     # -------------------------------------------------------------- stages
+    def servo_targets(self) -> np.ndarray:
+        t = self.starget.copy()
+        for s in range(len(t)):
+            a, b, c, d = self.sscale[s]
+            if a >= 0:
+                t[s] *= span(self.wpoint, self.wnormal, a, b) / span(self.wpoint, self.wnormal, c, d)
+        return t
+
+    def servo_errors(self) -> np.ndarray:
+        """Relative error (|F.n| - target)/target of each servo wall at step n."""
+        f = np.abs(np.sum(self.wforce[self.servo] * self.wnormal[self.servo], axis=1))
+        t = self.servo_targets()
+        return (f - t) / t
+
+    def specimen_height(self) -> float:
+        names = [w.name for w in self.case.walls]
+        a, b = (names.index(x) for x in self.case.specimen["axial"])
+        return span(self.wpoint, self.wnormal, a, b)
+
     def criteria_met(self, until) -> bool:
+        """All stop criteria of a stage hold at step n."""
         for name, value in until.items():
             if name == "kinetic_energy_below" and not self.kinetic_energy() < value:
                 return False
+            if name == "servo_force_within" and not (len(self.servo) and np.all(np.abs(self.servo_errors()) < value)):
+                return False
+            if name == "axial_strain_above" and not (self.stage_h0 - self.specimen_height()) / self.stage_h0 > value:
+                return False
+            if name == "wall_force_above":
+                names = [w.name for w in self.case.walls]
+                for wname, f in value.items():
+                    k = names.index(wname)
+                    if not abs(self.wforce[k] @ self.wnormal[k]) > f:
+                        return False
         return True
+
+    def state(self) -> dict:
+        """The state at step n as a packing file any engine can start from (whole-step velocities)."""
+        from .case import STATE_FORMAT
+        v, w = self.whole_step_velocity()
+        return {"format": STATE_FORMAT, "case": self.case.name, "stage": self.stage_name, "step": self.step,
+                "t": self.t,
+                "particles": {"x": self.pos[:, 0].tolist(), "y": self.pos[:, 1].tolist(), "r": self.rad.tolist(),
+                              "vx": v[:, 0].tolist(), "vy": v[:, 1].tolist(), "omega": w.tolist()},
+                "walls": [{"name": wl.name, "point": self.wpoint[k].tolist(), "normal": self.wnormal[k].tolist()}
+                          for k, wl in enumerate(self.case.walls)],
+                "note": "contact history (tangential springs) is not part of a state: a run from it starts "
+                        "with zero tangential spring forces"}
 
     def run_stage(self, stage, writer=None, progress=None) -> StageReport:
         c = self.case
         self.stage_name = stage.name
         self._set_motions(stage.walls)
+        self.stage_h0 = self.specimen_height() if self.case.specimen else None
         t0 = time.perf_counter()
         first = self.step
         total = int(math.ceil(stage.duration / c.dt - 1e-9))
@@ -330,12 +377,16 @@ class Simulation:
             if progress is not None:
                 progress(self, stage, done, total)
             if stage.until and done % stage.check_every == 0 and self.criteria_met(stage.until):
-                reason = "criteria met: " + ", ".join(f"{k} {v:g}" for k, v in stage.until.items())
+                reason = "criteria met: " + ", ".join(f"{k} {v}" for k, v in stage.until.items())
                 break
         if writer is not None:
             if self.step % c.series_every != 0:
                 writer.series(self.series_row())
             self.write_snapshot(writer, f"end of {stage.name}")
+            if stage.save_state:
+                writer.state(f"state_{stage.name}.json", self.state())
+        if progress is not None:
+            progress.stage_done(self, stage, reason)
         return StageReport(stage.name, self.step - first, self.t, reason, time.perf_counter() - t0)
 
     def write_snapshot(self, writer, label: str) -> int:
@@ -360,6 +411,8 @@ def run_case(case, out_dir, command=None, force_dt: bool = False, progress=None,
         "walls": [{"name": w.name, "point": w.point, "normal": w.normal} for w in case.walls],
         "effects": {k: dict(v.params) for k, v in case.effects.items()},
         "velocity_convention": "whole-step",
+        "specimen": dict(case.specimen) if case.specimen else None,
+        "solid_area": float(np.sum(np.pi * sim.rad ** 2)),
     }
     writer = RunWriter(out_dir, meta, case_text if case_text is not None else _case_text(case), 
                        [w.name for w in case.walls])
@@ -391,3 +444,24 @@ def run_case(case, out_dir, command=None, force_dt: bool = False, progress=None,
 def _case_text(case) -> str:
     import json
     return "# case as run (JSON of the validated TOML tables)\n# " + json.dumps(dict(case.raw), default=str) + "\n"
+
+
+def run_protocol(case, out_dir, command=None, force_dt: bool = False, progress=None, case_text=None) -> dict:
+    """Run a case; with branches: main stages into OUT/prepare, the saved state as OUT/initial_state.json,
+    then each branch from that one state into OUT/<branch>. Returns {run name: meta}."""
+    import shutil
+    from pathlib import Path
+    from .case import branch_case, read_state
+    out = Path(out_dir)
+    if not case.branches:
+        return {case.name: run_case(case, out, command, force_dt, progress, case_text)}
+    metas = {"prepare": run_case(case, out / "prepare", command, force_dt, progress, case_text)}
+    saved = [st for st in case.stages if st.save_state][-1]
+    state_path = out / "initial_state.json"
+    shutil.copyfile(out / "prepare" / f"state_{saved.name}.json", state_path)
+    state = read_state(state_path)
+    for b in case.branches:
+        bc = branch_case(case, b, state, state_path=state_path.resolve())
+        from .case import dump_toml
+        metas[b.name] = run_case(bc, out / b.name, command, force_dt, progress, dump_toml(bc.raw))
+    return metas

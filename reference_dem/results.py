@@ -100,6 +100,12 @@ class RunWriter:
         self.n_snapshots += 1
         return k
 
+    def state(self, name: str, state: dict) -> None:
+        """Write a state (packing) file atomically."""
+        tmp = self.dir / (name + ".tmp")
+        tmp.write_text(json.dumps(state, default=_jsonable))
+        os.replace(tmp, self.dir / name)
+
     def flush(self) -> None:
         for f in self._files.values():
             f.flush()
