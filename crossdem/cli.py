@@ -57,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="run directory (default: runs/<case name>)")
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a case value, e.g. --set time.dt=5e-5 --set effects.coulomb.phi_deg=15 "
-                        "(walls and stages by name: --set walls.top.motion='\"fixed\"')")
+                        "(walls and stages by name: --set walls.top.target_force=10)")
     r.add_argument("--force", action="store_true", help="run even if dt exceeds the estimated critical step")
     r.add_argument("--quiet", action="store_true", help="no progress line")
     c = sub.add_parser("check", help="validate a case file and print what its step computes")
@@ -111,13 +111,18 @@ def cmd_run(args) -> int:
 def cmd_check(args) -> int:
     from reference_dem.assemble import plan
     from reference_dem.case import load_case
-    from reference_dem.timestep import critical_step
+    from reference_dem.timestep import check_time_step, critical_step
     try:
         case = load_case(args.case, args.overrides)
     except CaseError as e:
         _error(str(e))
         return EXIT_BAD_INPUT
     dt_crit, detail = critical_step(case)
+    try:
+        check_time_step(case)
+    except TimeStepError as e:
+        _error(str(e))
+        return EXIT_BAD_INPUT
     print(f"case '{case.name}': {case.particles.n} discs, {len(case.walls)} walls, {len(case.stages)} stage(s)")
     print("step computes: " + "; ".join(plan(case).effects()))
     print(f"dt = {case.dt:g} s, estimated critical step {dt_crit:.4g} s ({detail}): ratio {case.dt / dt_crit:.3f}")

@@ -445,6 +445,8 @@ def apply_override(data: dict, key: str, value) -> None:
                 raise CaseError(".".join(parts[:k + 1]), part, "the name of an existing item")
         elif nxt is None:
             nxt = node[part] = {}
+        if not isinstance(nxt, (dict, list)):
+            raise CaseError(".".join(parts[:k + 1]), nxt, f"a table to set '{parts[-1]}' in (it holds a value)")
         node = nxt
     if isinstance(node, list):
         raise CaseError(key, value, "a key inside a named item (e.g. walls.top.motion)")
@@ -591,6 +593,7 @@ def branch_case(case: Case, branch: Branch, state: dict, state_path: str | None 
 # ----------------------------------------------------------------------------- writing
 def dump_toml(data: Mapping) -> str:
     """The raw case as TOML text (tables, arrays of tables, inline scalars/lists); reads back equal."""
+    import json
     lines: list[str] = []
 
     def scalar(v) -> str:
@@ -599,7 +602,7 @@ def dump_toml(data: Mapping) -> str:
         if isinstance(v, (int, float)):
             return repr(v)
         if isinstance(v, str):
-            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+            return json.dumps(v, ensure_ascii=False)      # JSON string escapes are valid TOML basic strings
         if isinstance(v, (list, tuple)):
             return "[" + ", ".join(scalar(x) for x in v) + "]"
         if isinstance(v, Mapping):

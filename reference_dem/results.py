@@ -80,6 +80,7 @@ class RunWriter:
             f = open(self.dir / f"{key}.csv", "w", newline="")
             w = csv.writer(f)
             w.writerow(cols)
+            f.flush()
             self._files[key], self._writers[key] = f, w
         self.n_snapshots = 0
 
@@ -153,6 +154,6 @@ def load_run(out_dir, allow_incomplete: bool = False) -> RunResult:
                           + (f" ({meta['error']})" if meta.get("error") else ""))
     try:
         frames = {k: pd.read_csv(d / f"{k}.csv") for k in ("series", "snapshots", "particles", "contacts")}
-    except (OSError, pd.errors.ParserError) as e:
+    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
         raise ResultError(f"{d}: unreadable result file: {e}") from None
     return RunResult(d, meta, frames["series"], frames["snapshots"], frames["particles"], frames["contacts"])
