@@ -16,6 +16,6 @@ fi
 .venv/bin/python -m pip install -q -e '.[test]'
 case "$mode" in
   test) .venv/bin/python -m pytest -q ;;
-  main) .venv/bin/crossdem run cases/two_disc_impact.toml --out runs/two_disc_impact ;;
+  main) .venv/bin/crossdem run cases/biaxial46.toml --out runs/biaxial46 ;;
   *) echo "usage: bash setup.sh [test|main]" >&2; exit 2 ;;
 esac

@@ -1,0 +1,83 @@
+"""The paper's 46-disc biaxial test end to end (cases/biaxial46.toml), with the figures.
+
+The whole case runs once per test session (about 5 s plus compilation). The assertions are
+the paper's qualitative results and the protocol's own criteria.
+"""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from crossdem.cli import main
+from reference_dem.case import load_case
+from reference_dem.results import load_run
+
+CASE = Path(__file__).resolve().parent.parent / "cases" / "biaxial46.toml"
+SERVO_TOL = 0.01          # C5: consolidation ends with every servo force within 1 %
+KE_AT_REST = 1.0e-6       # J, the case's consolidation threshold
+# Rothenburg-Bathurst q/p = (a + a_n + a_t)/2 neglects the branch-length anisotropy of a
+# three-size packing; with 46 discs that term is a few hundredths, so the relation is held to 0.1.
+SFF_TOL = 0.10
+
+
+@pytest.fixture(scope="module")
+def biaxial(tmp_path_factory):
+    out = tmp_path_factory.mktemp("biaxial46")
+    assert main(["run", str(CASE), "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+def test_initial_state_meets_the_consolidation_criteria(biaxial):
+    prep = load_run(biaxial / "prepare")
+    last = prep.series.iloc[-1]
+    assert last.stage == "consolidation"
+    fl, fr = abs(last.wall_left_fx), abs(last.wall_right_fx)
+    W = last.wall_right_x - last.wall_left_x
+    H = last.wall_top_y - last.wall_bottom_y
+    ftop = abs(last.wall_top_fy)
+    for f, target in ((fl, 20.0), (fr, 20.0), (ftop, 20.0 * W / H)):
+        assert abs(f - target) / target < SERVO_TOL
+    assert last.e_kin_trans + last.e_kin_rot < KE_AT_REST
+    sigma1, sigma3 = ftop / (W * 0.01), 0.5 * (fl + fr) / (H * 0.01)
+    assert sigma1 / sigma3 == pytest.approx(1.0, abs=2 * SERVO_TOL)
+
+
+def test_both_compressions_start_from_the_identical_saved_state(biaxial):
+    state = json.loads((biaxial / "initial_state.json").read_text())
+    runs = [load_run(biaxial / b) for b in ("phi30", "phi15")]
+    p0 = [r.snapshot(0)[0] for r in runs]
+    for c in ("x", "y", "r"):
+        assert np.array_equal(p0[0][c].to_numpy(), p0[1][c].to_numpy())            # bitwise
+        assert np.array_equal(p0[0][c].to_numpy(), np.asarray(state["particles"][c]))
+    assert runs[0].meta["effects"]["coulomb"]["phi_deg"] == 30.0
+    assert runs[1].meta["effects"]["coulomb"]["phi_deg"] == 15.0
+
+
+def test_the_physics_the_paper_reports(biaxial):
+    s = json.loads((biaxial / "summary.json").read_text())
+    assert s["phi30"]["peak_stress_ratio"] > s["phi15"]["peak_stress_ratio"] > 1.0
+    for b in ("phi30", "phi15"):
+        assert s[b]["fabric_a_peak"] > s[b]["fabric_a_start"]
+        assert abs(s[b]["fabric_theta_peak_deg"] - 90.0) < 30.0      # aligned with the vertical (sigma1)
+        assert s[b]["sff_max_abs_diff"] < SFF_TOL
+        assert s[b]["inertial_number_median"] < 1e-3                  # quasi-static (C6)
+        assert abs(s[b]["energy_balance_error_rel"]) < 1e-2
+
+
+def test_figures_vtk_and_summary_are_written(biaxial):
+    for name in ("fig3_stress_strain.png", "fig4_force_chains_phi30.png", "fig4_force_chains_phi15.png",
+                 "fig5_contact_directions_phi30.png", "fig5_contact_directions_phi15.png"):
+        assert (biaxial / name).stat().st_size > 10000, name          # a real plot, not an empty canvas
+    summary = (biaxial / "summary.md").read_text()
+    assert "peak_stress_ratio" in summary and "void ratio" in summary
+    vtk = sorted((biaxial / "phi30" / "vtk").glob("particles_*.vtk"))
+    assert vtk and vtk[0].read_text().startswith("# vtk DataFile Version 3.0")
+
+
+def test_case_file_holds_the_paper_parameters():
+    c = load_case(CASE)
+    assert c.particles.n == 46 and sorted(set(c.particles.r)) == [0.006, 0.008, 0.010]
+    assert c.param("normal_spring", "kn") == 1e4 and c.param("tangential_spring", "kt") == 5e3
+    assert c.param("dashpots", "beta") == 5e-4 and c.dt == 1e-4 and c.density == 2650.0
+    assert [b.overrides["effects.coulomb.phi_deg"] for b in c.branches] == [30.0, 15.0]
