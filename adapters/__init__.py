@@ -5,8 +5,9 @@ represent; ``check(case)`` refuses the others before anything is written.
 """
 from .base import Adapter
 from .reference import ReferenceAdapter
+from .yade import YadeAdapter
 
-ENGINES: dict[str, type[Adapter]] = {"reference": ReferenceAdapter}
+ENGINES: dict[str, type[Adapter]] = {"reference": ReferenceAdapter, "yade": YadeAdapter}
 
 
 def get_adapter(name: str) -> Adapter:

@@ -192,8 +192,16 @@ class Simulation:
     def _start_half_step(self):
         """F(0) with the whole-step velocities of the case, then v(-dt/2) = v(0) - a(0) dt/2."""
         self._forces()
-        self.acc[:] = 0.0          # the dashpot power of this evaluation belongs to no step
+        self.acc[:] = 0.0
         dt, g = self.case.dt, self.p[asm.P_G]
+        # The first kick books F(0)'s dashpot power and wall work over a whole step, with v(0); only the
+        # half step after t = 0 belongs to the run, so half of it is credited back here.
+        if self.plan.dashpots:
+            p0 = float(np.sum(self.fdamp * self.vel)) + (float(self.tdamp @ self.omega) if self.plan.tangential
+                                                          else 0.0)
+            p0 += float(np.sum(self.wdamp[self.moving] * self.wvel[self.moving]))
+            self.acc[asm.A_DASH] += 0.5 * dt * p0
+        self.acc[asm.A_WALLWORK] += 0.5 * dt * float(np.sum(self.wforce[self.moving] * self.wvel[self.moving]))
         self.vel[:, 0] -= 0.5 * dt * self.force[:, 0] * self.inv_m
         self.vel[:, 1] -= 0.5 * dt * (self.force[:, 1] * self.inv_m - g)
         if self.plan.tangential:

@@ -1,0 +1,158 @@
+"""What every external engine adapter shares: the profile (the only code that starts a process),
+the run orchestration (template -> profile -> reader -> common result format) and its error
+contract.
+
+A run directory of an external engine holds the common result files plus ``engine/`` with the
+generated input, the engine's raw output, ``stdout.txt`` and ``stderr.txt``. ``meta.json`` is
+'running' while the engine runs and becomes 'complete' only after the reader succeeded; any
+failure marks it 'failed' with the command, exit code and stderr tail.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from reference_dem.errors import EngineFailedError, EngineMissingError, ResultError
+
+from .base import Adapter
+
+
+@dataclass
+class Profile:
+    """How to start one engine: executable, prefix (e.g. mpirun), arguments, time limit."""
+    executable: str
+    install_hint: str
+    prefix: list[str] = field(default_factory=list)
+    env: dict = field(default_factory=dict)
+    timeout_s: float = 3600.0
+
+    def which(self) -> str:
+        path = shutil.which(self.executable)
+        if path is None:
+            raise EngineMissingError(f"executable '{self.executable}' not found on PATH: {self.install_hint}")
+        return path
+
+    def version(self, args=("--version",)) -> str:
+        exe = self.which()
+        try:
+            p = subprocess.run([exe, *args], capture_output=True, text=True, timeout=60,
+                               stdin=subprocess.DEVNULL, env={**os.environ, **self.env})
+        except subprocess.TimeoutExpired:
+            return "unknown (version query timed out)"
+        text = (p.stdout + p.stderr).strip().splitlines()
+        return text[0].strip() if text else "unknown"
+
+    def run(self, args: list[str], cwd: Path) -> dict:
+        """Run in ``cwd``; stdout/stderr to files there. Raises EngineFailedError on exit != 0 or time-out."""
+        cmd = [*self.prefix, self.which(), *args]
+        t0 = time.perf_counter()
+        with open(cwd / "stdout.txt", "w") as out, open(cwd / "stderr.txt", "w") as err:
+            try:
+                p = subprocess.run(cmd, cwd=cwd, stdout=out, stderr=err, stdin=subprocess.DEVNULL,
+                                   timeout=self.timeout_s, env={**os.environ, **self.env})
+                code = p.returncode
+            except subprocess.TimeoutExpired:
+                code = None
+        wall = time.perf_counter() - t0
+        info = {"command": cmd, "cwd": str(cwd), "exit_code": code, "wall_time_s": wall}
+        if code != 0:
+            why = f"timed out after {self.timeout_s:g} s" if code is None else f"exit code {code}"
+            raise EngineFailedError(f"{self.executable} {why}; command: {' '.join(cmd)}; run directory: {cwd}; "
+                                    f"stderr tail:\n{tail(cwd / 'stderr.txt')}\nstdout tail:\n{tail(cwd / 'stdout.txt')}")
+        return info
+
+
+def tail(path: Path, lines: int = 20) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+    except OSError:
+        return "(none)"
+
+
+class ExternalAdapter(Adapter):
+    """Template + profile + reader. Subclasses provide ``profile()``, ``write_input(case, dir)`` (returns the
+    engine's arguments), ``read_output(case, dir, writer_factory)``."""
+
+    prepare_with_reference = True      # branches start from the state the reference prepared
+
+    def profile(self, **options) -> Profile:
+        raise NotImplementedError
+
+    def write_input(self, case, engine_dir: Path, **options) -> list[str]:
+        raise NotImplementedError
+
+    def read_output(self, case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
+        raise NotImplementedError
+
+    # -------------------------------------------------------------- one run
+    def run_one(self, case, out_dir, command=None, case_text=None, **options) -> dict:
+        from reference_dem.case import dump_toml
+        from reference_dem.timestep import critical_step
+        self.check(case)
+        prof = self.profile(**options)
+        prof.which()                                     # EngineMissingError before anything is written
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "meta.json").unlink(missing_ok=True)
+        engine_dir = out / "engine"
+        if engine_dir.exists():
+            shutil.rmtree(engine_dir)
+        engine_dir.mkdir()
+        meta = {"case_name": case.name, "case_file": case.source, "case": case.raw,
+                "engine": {"name": self.name, "version": prof.version(), "executable": prof.executable},
+                "command": command, "dt": case.dt, "dt_crit": critical_step(case)[0],
+                "n_particles": case.particles.n, "thickness": case.thickness, "density": case.density,
+                "walls": [{"name": w.name, "point": w.point, "normal": w.normal} for w in case.walls],
+                "effects": {k: dict(v.params) for k, v in case.effects.items()},
+                "velocity_convention": "whole-step",
+                "specimen": dict(case.specimen) if case.specimen else None,
+                "solid_area": float(sum(3.141592653589793 * r * r for r in case.particles.r)),
+                "status": "running"}
+        _write_meta(out, meta)
+        try:
+            args = self.write_input(case, engine_dir, **options)
+            (out / "case.toml").write_text(case_text if case_text is not None else dump_toml(case.raw))
+            info = prof.run(args, engine_dir)
+            meta["engine_run"] = info
+            meta = self.read_output(case, engine_dir, out, meta)
+        except (EngineFailedError, ResultError, OSError) as e:
+            meta.update(status="failed", error=str(e))
+            _write_meta(out, meta)
+            raise EngineFailedError(str(e)) from e
+        return meta
+
+    # -------------------------------------------------------------- a case (with branches)
+    def run(self, case, out_dir, force_dt: bool = False, progress=None, command=None, case_text=None,
+            **options) -> dict:
+        from reference_dem.case import branch_case, dump_toml, read_state
+        from reference_dem.engine import run_case
+        self.check(case)
+        out = Path(out_dir)
+        if not case.branches:
+            return {case.name: self.run_one(case, out, command, case_text, **options)}
+        metas = {}
+        if self.prepare_with_reference:
+            metas["prepare"] = run_case(case, out / "prepare", command, force_dt, progress, case_text)
+        else:
+            raise EngineFailedError(f"{self.name}: running the preparation stages inside the engine is not "
+                                    "available; the branches start from the reference's saved state")
+        saved = [st for st in case.stages if st.save_state][-1]
+        state_path = out / "initial_state.json"
+        shutil.copyfile(out / "prepare" / f"state_{saved.name}.json", state_path)
+        state = read_state(state_path)
+        for b in case.branches:
+            bc = branch_case(case, b, state, state_path=state_path.resolve())
+            metas[b.name] = self.run_one(bc, out / b.name, command, dump_toml(bc.raw), **options)
+        return metas
+
+
+def _write_meta(out: Path, meta: dict) -> None:
+    from reference_dem.results import _jsonable
+    tmp = out / "meta.json.tmp"
+    tmp.write_text(json.dumps(meta, indent=2, default=_jsonable))
+    os.replace(tmp, out / "meta.json")
