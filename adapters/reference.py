@@ -11,7 +11,8 @@ class ReferenceAdapter(Adapter):
     name = "reference"
     supported_effects = frozenset(EFFECTS)
 
-    def run(self, case, out_dir, force_dt: bool = False, progress=None, command=None, case_text=None) -> dict:
+    def run(self, case, out_dir, force_dt: bool = False, progress=None, command=None, case_text=None,
+            **options) -> dict:
         """Run the case (and its branches); returns {run name: meta}."""
         self.check(case)
         return run_protocol(case, out_dir, command=command, force_dt=force_dt, progress=progress,

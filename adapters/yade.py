@@ -112,7 +112,11 @@ def script(case) -> str:
          "# Model: paper-model.md (C1-C14). Native output: yade_*.csv, converted by crossdem's reader.",
          "from yade import *", "from yade import utils", "import math", "",
          f"DT = {_f(case.dt)}", f"THICK = {_f(case.thickness)}", f"RHO = {_f(case.density)}",
-         f"G_ACC = {_f(g)}", f"NW = {nw}", "O.dt = DT", ""]
+         f"NW = {nw}", "O.dt = DT", ""]
+    if "gravity" in e:
+        L += ["# gravity (paper eq. 5): along -y", f"G_ACC = {_f(g)}", ""]
+    else:
+        L += ["G_ACC = 0.0   # no gravity in this case: used only to turn half-step velocities into whole-step ones", ""]
     L += ["# normal_spring: pair kn = series(2 Kn, 2 Kn) = Kn"]
     L.append(f"KN = {_f(kn)}")
     if "tangential_spring" in e:
@@ -137,6 +141,11 @@ def script(case) -> str:
         axis, sense = _axis(w)
         L.append(f"WALLS.append(O.bodies.append(utils.wall(({_f(w.point[0])}, {_f(w.point[1])}, 0.0), axis={axis}, "
                  f"sense={sense}, material=wmat)))   # {w.name}")
+    first = case.stages[0].walls
+    for k, w in enumerate(case.walls):
+        if first[w.name].kind == "velocity":     # a prescribed wall moves from the start: v(-dt/2) = v
+            vx, vy = first[w.name].velocity
+            L.append(f"O.bodies[WALLS[{k}]].state.vel = Vector3({_f(vx)}, {_f(vy)}, 0.0)   # {w.name}")
     L.append("WALL_NORMALS = [" + ", ".join(f"({_f(w.normal[0])}, {_f(w.normal[1])})" for w in case.walls) + "]")
     L += ["", "# discs (C1): mass rho pi R^2 t, inertia m R^2 / 2, 2D by blocked DOFs; v and spin are v(-dt/2)",
           "DISCS = [  # x, y, r, vx(-dt/2), vy(-dt/2), omega(-dt/2)"]
@@ -178,15 +187,17 @@ def script(case) -> str:
     L.append("]")
     axial = [names.index(x) for x in case.specimen["axial"]] if case.specimen else None
     L += [f"AXIAL = {axial!r}", f"SERIES_EVERY = {case.series_every}", f"SNAPSHOT_EVERY = {case.snapshot_every}", ""]
+    has_servo = any(m.kind == "servo" for st in case.stages for m in st.walls.values())
     L.append(_CONTROL)
-    grav = "(0.0, -G_ACC, 0.0)" if "gravity" in e else "(0.0, 0.0, 0.0)"
+    L.append(_SERVO if has_servo else _NO_SERVO)
+    grav = "gravity=(0.0, -G_ACC, 0.0), " if "gravity" in e else ""
     L += ["O.engines = [",
           "    ForceResetter(),",
           "    InsertionSortCollider([Bo1_Sphere_Aabb(), Bo1_Wall_Aabb()]),",
           "    InteractionLoop([Ig2_Sphere_Sphere_ScGeom(), Ig2_Wall_Sphere_ScGeom()],",
           "                    [Ip2_ViscElMat_ViscElMat_ViscElPhys()], [Law2_ScGeom_ViscElPhys_Basic()]),",
-          "    PyRunner(command='control()', iterPeriod=1),   # after the forces of step n, before Newton (C11)",
-          f"    NewtonIntegrator(gravity={grav}, damping=0.0),   # damping 0: the default 0.2 is not the model",
+          "    PyRunner(command='control()', iterPeriod=1, initRun=True),   # after the forces of step n, before Newton (C11)",
+          f"    NewtonIntegrator({grav}damping=0.0),   # damping 0: the default 0.2 is not the model",
           "]",
           "start_stage(0)",
           "O.run(TOTAL_STEPS + 10, True)",
@@ -316,28 +327,6 @@ def criteria(st):
     return True
 
 
-def target(m):
-    t = m[1]
-    if m[4] is not None:
-        a, b, c, d = m[4]
-        t *= span(a, b) / span(c, d)
-    return t
-
-
-def apply_motions(st):
-    for k, m in enumerate(st['motions']):
-        body = O.bodies[WALLS[k]]
-        n = WALL_NORMALS[k]
-        if m[0] == 'fixed':
-            body.state.vel = Vector3(0, 0, 0)
-        elif m[0] == 'velocity':
-            body.state.vel = Vector3(m[1], m[2], 0)
-        else:                                  # C11: v = G (F_target - |F|), clipped to v_max, from F(n)
-            v = m[2] * (target(m) - wall_fn(k))
-            v = max(-m[3], min(m[3], v))
-            body.state.vel = Vector3(v * n[0], v * n[1], 0)
-
-
 def control():
     if S['done']:
         return
@@ -372,6 +361,37 @@ def finish():
     for f in OUT.values():
         f.close()
     open('yade_done.txt', 'w').write('%d\n' % O.iter)
+'''
+
+
+_SERVO = r'''
+def target(m):
+    t = m[1]
+    if m[4] is not None:
+        a, b, c, d = m[4]
+        t *= span(a, b) / span(c, d)
+    return t
+
+
+def apply_motions(st):
+    for k, m in enumerate(st['motions']):
+        body = O.bodies[WALLS[k]]
+        n = WALL_NORMALS[k]
+        if m[0] == 'fixed':
+            body.state.vel = Vector3(0, 0, 0)
+        elif m[0] == 'velocity':
+            body.state.vel = Vector3(m[1], m[2], 0)
+        else:                                  # servo, C11: v = G (F_target - |F|), clipped to v_max, from F(n)
+            v = m[2] * (target(m) - wall_fn(k))
+            v = max(-m[3], min(m[3], v))
+            body.state.vel = Vector3(v * n[0], v * n[1], 0)
+'''
+
+_NO_SERVO = r'''
+def apply_motions(st):
+    for k, m in enumerate(st['motions']):
+        body = O.bodies[WALLS[k]]
+        body.state.vel = Vector3(0, 0, 0) if m[0] == 'fixed' else Vector3(m[1], m[2], 0)
 '''
 
 

@@ -13,7 +13,8 @@ import sys
 import time
 from pathlib import Path
 
-from reference_dem.errors import CrossdemError, CaseError, TimeStepError, UnsupportedEffectError
+from reference_dem.errors import (CaseError, CrossdemError, EngineMissingError, TimeStepError,
+                                  UnsupportedEffectError)
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -58,6 +59,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a case value, e.g. --set time.dt=5e-5 --set effects.coulomb.phi_deg=15 "
                         "(walls and stages by name: --set walls.top.target_force=10)")
+    r.add_argument("--engine-opt", dest="engine_opts", action="append", default=[], metavar="KEY=VALUE",
+                   help="engine option, e.g. precision=float128 (yade: double, longdouble, float128, mpfr150), "
+                        "timeout_s=600")
     r.add_argument("--force", action="store_true", help="run even if dt exceeds the estimated critical step")
     r.add_argument("--quiet", action="store_true", help="no progress line")
     c = sub.add_parser("check", help="validate a case file and print what its step computes")
@@ -88,8 +92,15 @@ def cmd_run(args) -> int:
         return EXIT_BAD_INPUT
     out = Path(args.out) if args.out else Path("runs") / case.name
     try:
+        opts = _engine_options(args.engine_opts)
+        if args.engine != "reference":
+            adapter.profile(**opts).which()        # missing executable: said before anything is written
+    except (CaseError, EngineMissingError) as e:
+        _error(str(e))
+        return EXIT_BAD_INPUT
+    try:
         metas = adapter.run(case, out, force_dt=args.force, progress=Progress(quiet=args.quiet),
-                            command=["crossdem"] + sys.argv[1:], case_text=dump_toml(case.raw))
+                            command=["crossdem"] + sys.argv[1:], case_text=dump_toml(case.raw), **opts)
     except KeyboardInterrupt:
         _error(f"interrupted; the run in {out} is marked 'interrupted'")
         return 130
@@ -106,6 +117,19 @@ def cmd_run(args) -> int:
         biaxial_report(case, out, metas)
     print(f"results in {out}")
     return EXIT_OK
+
+
+def _engine_options(items) -> dict:
+    opts = {}
+    for it in items:
+        if "=" not in it:
+            raise CaseError("--engine-opt", it, "KEY=VALUE")
+        k, v = it.split("=", 1)
+        try:
+            opts[k] = float(v) if k.endswith("_s") else v
+        except ValueError:
+            raise CaseError(f"--engine-opt {k}", v, "a number of seconds") from None
+    return opts
 
 
 def cmd_check(args) -> int:

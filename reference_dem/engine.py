@@ -190,22 +190,31 @@ class Simulation:
                            self.acc, self.fdamp, self.tdamp, self.wdamp)
 
     def _start_half_step(self):
-        """F(0) with the whole-step velocities of the case, then v(-dt/2) = v(0) - a(0) dt/2."""
-        self._forces()
-        self.acc[:] = 0.0
+        """v(-dt/2) = v(0) - a(0) dt/2 with a(0) from F(x(0), v(0)); then F(0) is evaluated again at x(0)
+        with v(-dt/2) in the dashpots, which is what YADE and LIGGGHTS compute from that same start (C10)."""
         dt, g = self.case.dt, self.p[asm.P_G]
-        # The first kick books F(0)'s dashpot power and wall work over a whole step, with v(0); only the
-        # half step after t = 0 belongs to the run, so half of it is credited back here.
-        if self.plan.dashpots:
-            p0 = float(np.sum(self.fdamp * self.vel)) + (float(self.tdamp @ self.omega) if self.plan.tangential
-                                                          else 0.0)
-            p0 += float(np.sum(self.wdamp[self.moving] * self.wvel[self.moving]))
-            self.acc[asm.A_DASH] += 0.5 * dt * p0
-        self.acc[asm.A_WALLWORK] += 0.5 * dt * float(np.sum(self.wforce[self.moving] * self.wvel[self.moving]))
+        h0, wh0 = self.hist.copy(), self.whist.copy()
+        self._forces()
         self.vel[:, 0] -= 0.5 * dt * self.force[:, 0] * self.inv_m
         self.vel[:, 1] -= 0.5 * dt * (self.force[:, 1] * self.inv_m - g)
         if self.plan.tangential:
             self.omega -= 0.5 * dt * self.torque * self.inv_I
+        if self.plan.dashpots or self.plan.tangential:     # forces that depend on the velocity
+            self.hist[:], self.whist[:] = h0, wh0            # F(0) adds one increment to the histories, once
+            self._forces()
+        self.acc[:] = 0.0
+        # The first kick books F(0)'s dashpot power and wall work over a whole step with v(0); only the
+        # half step after t = 0 belongs to the run, so half of it is credited back here.
+        if self.plan.dashpots:
+            vbar = self.vel.copy()
+            vbar[:, 0] += 0.5 * dt * self.force[:, 0] * self.inv_m
+            vbar[:, 1] += 0.5 * dt * (self.force[:, 1] * self.inv_m - g)
+            p0 = float(np.sum(self.fdamp * vbar))
+            if self.plan.tangential:
+                p0 += float(self.tdamp @ (self.omega + 0.5 * dt * self.torque * self.inv_I))
+            p0 += float(np.sum(self.wdamp[self.moving] * self.wvel[self.moving]))
+            self.acc[asm.A_DASH] += 0.5 * dt * p0
+        self.acc[asm.A_WALLWORK] += 0.5 * dt * float(np.sum(self.wforce[self.moving] * self.wvel[self.moving]))
 
     # -------------------------------------------------------------- stepping
     def _call_chunk(self, nsteps: int) -> int:

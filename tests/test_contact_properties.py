@@ -222,12 +222,17 @@ def test_the_examples_slip_and_stick():
 @example(c=SLIPPING)
 @example(c=STICKING)
 def test_force_equals_the_contact_law(c):
-    """F(0) and the torques against the law written out by hand: catches sign errors (a)-(c) cannot."""
+    """F(0) and the torques against the law written out by hand: catches sign errors (a)-(c) cannot.
+
+    F(0) is evaluated with the half-step velocities v(-dt/2) the engine starts from (C10), so the
+    hand-written law is fed those."""
+    assume(away_from_slip_threshold(expected_contact(c)))
+    sim = simulate(c)
+    c = dict(c, vx=tuple(sim.vel[:, 0]), vy=tuple(sim.vel[:, 1]), omega=tuple(sim.omega))
     e = expected_contact(c)
     assume(away_from_slip_threshold(e))
     event("slipping" if e["slipping"] else "sticking")
     event("tension clipped" if e["fn"] == 0.0 else "compressive")
-    sim = simulate(c)
     tol = REL_TOL * e["scale"]
     k = the_contact(sim)
     assert abs(k["fn"] - e["fn"]) <= tol and abs(k["ft"] - e["ft"]) <= tol, (k, e)
