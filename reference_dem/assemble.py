@@ -215,22 +215,25 @@ def step_source(pl: Plan) -> str:
     zero += ["for w in range(nw):", "    wforce[w, 0] = 0.0", "    wforce[w, 1] = 0.0"]
     if pl.dashpots:
         zero += ["    wdamp[w, 0] = 0.0", "    wdamp[w, 1] = 0.0"]
-    kick = ["for i in range(n):",
+    kick = ["dash = 0.0", "for i in range(n):",
             "    ax = force[i, 0] * inv_m[i]",
             "    ay = force[i, 1] * inv_m[i] - g                    # eq. (5) with gravity" if pl.gravity else
             "    ay = force[i, 1] * inv_m[i]"]
     if pl.dashpots:   # dissipation = -(work of the dashpot forces) with the whole-step velocity v(n)
-        kick.append("    acc[A_DASH] -= dt * (fdamp[i, 0] * (vel[i, 0] + 0.5 * dt * ax)"
-                    " + fdamp[i, 1] * (vel[i, 1] + 0.5 * dt * ay))")
+        kick.append("    dash += fdamp[i, 0] * (vel[i, 0] + 0.5 * dt * ax) + fdamp[i, 1] * (vel[i, 1] + 0.5 * dt * ay)")
     kick += ["    vel[i, 0] += dt * ax", "    vel[i, 1] += dt * ay"]
     if tang:
         kick.append("    alpha = torque[i] * inv_I[i]                     # eq. (6)")
         if pl.dashpots:
-            kick.append("    acc[A_DASH] -= dt * tdamp[i] * (omega[i] + 0.5 * dt * alpha)")
+            kick.append("    dash += tdamp[i] * (omega[i] + 0.5 * dt * alpha)")
         kick.append("    omega[i] += dt * alpha")
-    drift = ["check = 0.0", "for i in range(n):",
+    if pl.dashpots:
+        kick.append("acc[A_DASH] -= dt * dash")
+    drift = ["check = 0.0", "moved = 0.0", "for i in range(n):",
              "    pos[i, 0] += dt * vel[i, 0]", "    pos[i, 1] += dt * vel[i, 1]",
-             "    check += pos[i, 0] + pos[i, 1]"]
+             "    check += pos[i, 0] + pos[i, 1]",
+             "    mx = pos[i, 0] - ref_pos[i, 0]", "    my = pos[i, 1] - ref_pos[i, 1]",
+             "    moved = max(moved, mx * mx + my * my)      # for the Verlet-list check"]
     if tang:
         drift.append("    theta[i] += dt * omega[i]")
     servo = ""
@@ -280,7 +283,7 @@ from reference_dem.assemble import (P_DT, P_G, P_KN, P_KT, P_CN, P_CT, P_TANPHI,
                                     H_OUT_FT, H_OUT_OV)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def forces(p, pos, vel, omega, force, torque, rad, start, nbr, hist, wpoint, wnormal, wvel, wforce, whist, acc,
            fdamp, tdamp, wdamp):
     """F(n+1) and torques at x(n+1) with v(n+1/2); wforce is the force of the discs on each wall."""
@@ -311,7 +314,7 @@ def forces(p, pos, vel, omega, force, torque, rad, start, nbr, hist, wpoint, wno
 {_ind(wall_body, 12)}
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def run_chunk(nsteps, p, pos, vel, theta, omega, force, torque, rad, inv_m, inv_I,
               start, nbr, hist, start2, nbr2, hist2, cell_head, cell_next, ref_pos, info,
               wpoint, wnormal, wvel, wvel_prev, wforce, whist, moving, servo, starget, sgain, svmax, sscale, acc,
@@ -332,7 +335,7 @@ def run_chunk(nsteps, p, pos, vel, theta, omega, force, torque, rad, inv_m, inv_
         if not np.isfinite(check):
             info[INFO_STATUS] = STATUS_NONFINITE
             return step
-        if needs_rebuild(pos, ref_pos, half_skin):
+        if moved > half_skin * half_skin:
             if not build_verlet(pos, rad, p[P_SKIN], start, nbr, hist, start2, nbr2, hist2,
                                 cell_head, cell_next, ref_pos, info):
                 return step

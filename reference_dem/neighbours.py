@@ -18,7 +18,7 @@ INFO_STATUS, INFO_NEED_PAIRS, INFO_NEED_CELLS, INFO_BUILDS = 0, 1, 2, 3
 STATUS_OK, STATUS_GROW, STATUS_NONFINITE = 0, 1, 2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def needs_rebuild(pos, ref_pos, half_skin):
     lim = half_skin * half_skin
     for i in range(pos.shape[0]):
@@ -29,7 +29,7 @@ def needs_rebuild(pos, ref_pos, half_skin):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def build_verlet(pos, rad, skin, start, nbr, hist, start2, nbr2, hist2, cell_head, cell_next, ref_pos, info):
     """Rebuild the list in place. Returns True on success; False (info says what size is needed) otherwise."""
     n = pos.shape[0]

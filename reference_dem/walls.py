@@ -6,6 +6,6 @@ parallel walls facing each other: the width or height of the specimen between th
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def span(wpoint, wnormal, a, b):
     return (wpoint[b, 0] - wpoint[a, 0]) * wnormal[a, 0] + (wpoint[b, 1] - wpoint[a, 1]) * wnormal[a, 1]
