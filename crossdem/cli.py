@@ -67,6 +67,17 @@ def _parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check", help="validate a case file and print what its step computes")
     c.add_argument("case")
     c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    cp = sub.add_parser("compare", help="run a case on several engines and judge whether they agree",
+                        description="Runs CASE on each engine (reusing finished runs of the same case and engine "
+                                    "version), compares them and writes report.html, report.md, verdicts.csv. "
+                                    "Exit status 0: the engines agree within the case's [compare] tolerances; "
+                                    "3: they differ; 2: bad input or an engine is missing.")
+    cp.add_argument("case")
+    cp.add_argument("--engines", default="reference,yade,liggghts",
+                    help="comma-separated, the first is the reference of the pairs (default: reference,yade,liggghts)")
+    cp.add_argument("--out", default=None, help="report directory (default: reports/compare/<case name>)")
+    cp.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    cp.add_argument("--seeds", default=None, help="ensemble seeds, e.g. 1,2,3,4 (default: the case's [compare] seeds)")
     b = sub.add_parser("bench", help="time per step of the reference engine (writes a report)")
     b.add_argument("--out", default="reports/bench", help="report directory (default: reports/bench)")
     b.add_argument("--steps", type=int, default=20000, help="timed steps per configuration")
@@ -153,6 +164,33 @@ def cmd_check(args) -> int:
     return EXIT_OK
 
 
+def cmd_compare(args) -> int:
+    from adapters import ENGINES, get_adapter
+    from reference_dem.case import load_case
+    from .compare import compare
+    overrides = list(args.overrides)
+    if args.seeds:
+        overrides.append(f"compare.seeds=[{args.seeds}]")
+    engines = [e.strip() for e in args.engines.split(",") if e.strip()]
+    try:
+        case = load_case(args.case, overrides)
+        for e in engines:
+            adapter = get_adapter(e)
+            adapter.check(case)
+            if e != "reference":
+                adapter.profile().which()
+    except (CaseError, UnsupportedEffectError, EngineMissingError) as e:
+        _error(f"{e} (engines known: {', '.join(sorted(ENGINES))})")
+        return EXIT_BAD_INPUT
+    out = Path(args.out) if args.out else Path("reports") / "compare" / case.name
+    try:
+        code, _ = compare(case, engines, out, overrides)
+    except CrossdemError as e:
+        _error(str(e))
+        return EXIT_FAILED
+    return code
+
+
 def cmd_bench(args) -> int:
     from .bench import run_bench
     run_bench(Path(args.out), steps=args.steps)
@@ -161,7 +199,7 @@ def cmd_bench(args) -> int:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    return {"run": cmd_run, "check": cmd_check, "bench": cmd_bench}[args.command](args)
+    return {"run": cmd_run, "check": cmd_check, "bench": cmd_bench, "compare": cmd_compare}[args.command](args)
 
 
 if __name__ == "__main__":

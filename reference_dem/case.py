@@ -99,6 +99,7 @@ class Case:
     snapshot_every: int
     stages: tuple[Stage, ...]
     specimen: Mapping[str, tuple[str, str]] | None = None     # {'axial': (bottom, top), 'lateral': (left, right)}
+    compare: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType(dict(COMPARE_DEFAULTS, seeds=())))
     branches: tuple["Branch", ...] = ()
     source: str = ""
     raw: Mapping = field(default_factory=dict, repr=False)
@@ -117,6 +118,24 @@ class Case:
         """C1: I = m R^2 / 2 (solid disc)."""
         return 0.5 * self.mass() * self.particles.r ** 2
 
+
+# [compare]: tolerances of the cross-engine comparison (crossdem compare), with their defaults
+COMPARE_DEFAULTS = {
+    "peak_ratio_rtol": 0.05,          # relative difference of the peak stress ratio
+    "eps1_at_peak_atol": 0.02,        # axial strain at peak
+    "eps_v_atol": 0.005,              # volumetric strain at peak and at the end
+    "ratio_rms_atol": 0.05,           # RMS difference of sigma1/sigma3 (eps1) over a range
+    "eps_v_rms_atol": 0.002,          # RMS difference of eps_v (eps1) over a range
+    "coordination_atol": 0.2,
+    "fabric_a_atol": 0.05,            # fabric and force anisotropies
+    "fabric_theta_atol_deg": 15.0,
+    "energy_balance_rel": 0.01,       # |balance error| / energy scale, engines that report it
+    "divergence_faithful_below": 1.0e-4,   # first-snapshot distance / r_min below which a pair is faithful
+    "divergence_onset": 0.01,         # distance / r_min that marks the onset of chaotic divergence
+    "ensemble_k": 2.0,                # engines differ if |mean_A - mean_B| > k * sqrt(s_A^2/n_A + s_B^2/n_B)
+    "verification_rtol": 1.0e-3,      # contact-level cases against the analytic answers
+}
+COMPARE_LISTS = {"seeds": []}         # ensemble of initial packings (particles.generate.seed values)
 
 STAGE_CRITERIA = {
     "kinetic_energy_below": "J: total kinetic energy (translation + rotation) below this value",
@@ -515,6 +534,15 @@ def case_from_dict(data: dict, source: str = "", validate_branches: bool = True)
         if "axial_strain_above" in st.until and specimen is None:
             raise CaseError(f"stages.{st.name}.until.axial_strain_above", st.until["axial_strain_above"],
                             "a [specimen] table naming the axial walls")
+    ct2 = top.table("compare", {})
+    compare = {k: ct2.number(k, v, lo=0.0) for k, v in COMPARE_DEFAULTS.items()}
+    seeds = ct2.raw("seeds", [])
+    if not isinstance(seeds, list) or not all(isinstance(x, int) and not isinstance(x, bool) for x in seeds):
+        raise CaseError(ct2.key("seeds"), seeds, "a list of integer seeds for particles.generate.seed")
+    if seeds and not (isinstance(raw.get("particles"), dict) and "generate" in raw["particles"]):
+        raise CaseError(ct2.key("seeds"), seeds, "a case whose particles are generated (particles.generate)")
+    compare["seeds"] = tuple(seeds)
+    ct2.done()
     branches = []
     for k, item in enumerate(top.raw("branches", [])):
         bt = _Table(item, f"branches[{k}]")
@@ -522,6 +550,7 @@ def case_from_dict(data: dict, source: str = "", validate_branches: bool = True)
         ov = bt.raw("set", {})
         if not isinstance(ov, dict):
             raise CaseError(bt.key("set"), ov, "a table of dotted keys and values")
+        ov = _flatten(ov)            # {"effects": {"coulomb": {"phi_deg": 15}}} == {"effects.coulomb.phi_deg": 15}
         bstages = bt.raw("stages")
         bt.done()
         branches.append(Branch(bname, MappingProxyType(dict(ov)), tuple(bstages) if isinstance(bstages, list)
@@ -530,11 +559,23 @@ def case_from_dict(data: dict, source: str = "", validate_branches: bool = True)
         raise CaseError("branches", [b.name for b in branches], "a main stage with save_state = true to start from")
     top.done()
     case = Case(name, description, thickness, density, particles, walls, MappingProxyType(effects), dt, force_dt,
-                skin, series_every, snapshot_every, stages, specimen, tuple(branches), source, MappingProxyType(raw))
+                skin, series_every, snapshot_every, stages, specimen, MappingProxyType(compare), tuple(branches),
+                source, MappingProxyType(raw))
     if validate_branches:
         for b in case.branches:    # bad input in a branch is reported now, before anything runs
             branch_case(case, b, state_of_case(case))
     return case
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict):
+            out.update(_flatten(v, key))
+        else:
+            out[key] = v
+    return out
 
 
 # ----------------------------------------------------------------------------- states and branches
@@ -569,6 +610,7 @@ def branch_case(case: Case, branch: Branch, state: dict, state_path: str | None 
     overrides and stages. Errors name the branch."""
     raw = copy.deepcopy(dict(case.raw))
     raw.pop("branches", None)
+    raw.pop("compare", None)             # comparison settings belong to the whole case
     raw["case"] = dict(raw.get("case", {}), name=f"{case.name}.{branch.name}")
     if state_path is not None:
         raw["particles"] = {"packing": str(state_path)}

@@ -1,0 +1,132 @@
+"""The comparison module: its functions on synthetic data with known answers, the divergence
+classifier on a deliberate model change, and the compare report end to end in a real browser."""
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from conftest import require  # noqa: E402
+
+from crossdem.cli import main  # noqa: E402
+from crossdem.compare import classify_divergence, curve_rms, divergence, ensemble_test  # noqa: E402
+from reference_dem.case import COMPARE_DEFAULTS, load_case  # noqa: E402
+from reference_dem.results import load_run  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+CASE = ROOT / "cases" / "biaxial46.toml"
+TOL = dict(COMPARE_DEFAULTS)
+
+
+def spec(eps1, ratio, eps_v=None):
+    return pd.DataFrame({"eps1": eps1, "ratio": ratio, "eps_v": eps_v if eps_v is not None else 0 * eps1})
+
+
+def test_identical_curves_have_zero_rms():
+    e = np.linspace(0, 0.15, 300)
+    s = spec(e, 1 + 10 * e)
+    assert curve_rms(s, s, "ratio", 0.0, 0.15) == 0.0
+
+
+def test_a_shifted_curve_is_caught():
+    e = np.linspace(0, 0.15, 300)
+    a, b = spec(e, 1 + 10 * e), spec(e, 1.2 + 10 * e)
+    rms = curve_rms(a, b, "ratio", 0.0, 0.15)
+    assert rms == pytest.approx(0.2) and rms > TOL["ratio_rms_atol"]
+
+
+def test_a_noisy_copy_within_the_ensemble_spread_passes_and_a_shift_does_not():
+    rng = np.random.default_rng(7)
+    a = rng.normal(2.0, 0.3, 8)
+    noisy = a + rng.normal(0.0, 0.05, 8)
+    assert ensemble_test(list(a), list(noisy), TOL["ensemble_k"])[2]
+    shifted = a + 1.0
+    assert not ensemble_test(list(a), list(shifted), TOL["ensemble_k"])[2]
+
+
+def test_classifier_on_constructed_distances():
+    t = np.array([0.0, 0.02, 0.04, 0.06])
+    r = 0.006
+    faithful = classify_divergence(t, np.array([0.0, 1e-12, 1e-10, 1e-8]), r, TOL)
+    jump = classify_divergence(t, np.array([0.0, 1e-5, 2e-5, 3e-5]), r, TOL)
+    assert faithful["class"] == "faithful" and jump["class"] == "mismatch"
+
+
+@pytest.fixture(scope="module")
+def state_runs(tmp_path_factory):
+    """The biaxial initial state, then 0.06 s of the phi30 compression: twice with the case's model, once
+    with Kt 10 % larger (a deliberate model change)."""
+    out = tmp_path_factory.mktemp("div")
+    short = ["branches.phi30.stages.compression.duration=0.06"]
+    assert main(["run", str(CASE), "--out", str(out / "a"), "--quiet"] + sum((["--set", s] for s in short), [])) == 0
+    assert main(["run", str(CASE), "--out", str(out / "b"), "--quiet"] + sum((["--set", s] for s in short), [])) == 0
+    assert main(["run", str(CASE), "--out", str(out / "kt"), "--quiet", "--set", short[0],
+                 "--set", "branches.phi30.set.effects.tangential_spring.kt=5500.0"]) == 0
+    return out
+
+
+def test_a_deliberate_model_change_is_classified_as_mismatch(state_runs):
+    a, b, kt = (load_run(state_runs / x / "phi30") for x in ("a", "b", "kt"))
+    r_min = 0.006
+    t, d = divergence(a, b)
+    assert classify_divergence(t, d, r_min, TOL)["class"] == "faithful" and d.max() == 0.0   # deterministic
+    t, d = divergence(a, kt)
+    info = classify_divergence(t, d, r_min, TOL)
+    assert info["class"] == "mismatch", info
+
+
+def _chromium() -> str:
+    for exe in ("chromium", "chromium-browser"):
+        if shutil.which(exe):
+            return exe
+    return require("chromium")
+
+
+def test_compare_writes_a_report_that_renders_in_a_browser(tmp_path):
+    require("yade")
+    engines = "reference,yade" + (",liggghts" if shutil.which("liggghts") and _has_liggghts_adapter() else "")
+    out = tmp_path / "cmp"
+    code = main(["compare", str(CASE), "--engines", engines, "--out", str(out), "--seeds", "1,2"])
+    assert code in (0, 3)
+    v = pd.read_csv(out / "verdicts.csv")
+    assert {"divergence", "same-start", "ensemble", "verification"} <= set(v.kind)
+    assert (v[v.kind == "divergence"].note == "faithful").all()
+    for f in ("report.html", "report.md", "verification.csv", "divergence.png", "overlay_fig3_phi30.png"):
+        assert (out / f).stat().st_size > 500, f
+    exe = _chromium()
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={tmp_path / 'profile'}"]
+    dom = subprocess.run([exe, *flags, "--virtual-time-budget=5000", "--dump-dom", (out / "report.html").as_uri()],
+                         capture_output=True, text=True, timeout=120).stdout
+    n_img = (out / "report.html").read_text().count("<img ")
+    assert f'data-images-ok="{n_img}"' in dom and 'data-images-broken="0"' in dom
+    shot = tmp_path / "shot.png"
+    subprocess.run([exe, *flags, f"--screenshot={shot}", "--window-size=1200,1600", (out / "report.html").as_uri()],
+                   capture_output=True, timeout=120)
+    import matplotlib.image as mpimg
+    px = mpimg.imread(shot)
+    assert px.std() > 0.05                                  # not a blank page
+
+
+def _has_liggghts_adapter():
+    from adapters import ENGINES
+    return "liggghts" in ENGINES
+
+
+def test_compare_names_a_missing_engine_with_the_install_hint(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("PATH", "/nonexistent")
+    code = main(["compare", str(CASE), "--engines", "reference,yade", "--out", str(tmp_path / "x")])
+    assert code == 2 and "apt-get install yade" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+def test_case_carries_the_comparison_settings():
+    c = load_case(CASE)
+    assert c.compare["seeds"] == (1, 2, 3, 4) and c.compare["ensemble_k"] == 2.0
