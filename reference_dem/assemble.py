@@ -193,6 +193,7 @@ def step_source(pl: Plan) -> str:
             pair += ["tdamp[i] -= ci * fdt", "tdamp[j] -= cj * fdt"]
 
     wall = [_separation_guard(_separation_block(pl, True)),
+            "nx = -wnormal[w, 0]", "ny = -wnormal[w, 1]",
             "vrx = vel[i, 0] - wvel[w, 0]", "vry = vel[i, 1] - wvel[w, 1]"]
     if wtang:
         wall += [f"ci = {_lever(pl, 'rad[i]')}", "wsum = omega[i] * ci"]
@@ -254,8 +255,11 @@ def step_source(pl: Plan) -> str:
                     v = -svmax[s]
                 wvel[w, 0] = v * wnormal[w, 0]
                 wvel[w, 1] = v * wnormal[w, 1]""")
+    rebuild = "moved > half_skin * half_skin"
     wall_drift = ""
     if pl.moving_walls:
+        # a contact can be missed only if a disc and a wall together closed in by more than the skin
+        rebuild = "np.sqrt(moved) + np.sqrt(wmoved) > half_skin"
         wall_drift = textwrap.dedent("""\
             for s in range(moving.shape[0]):
                 w = moving[s]
@@ -267,7 +271,11 @@ def step_source(pl: Plan) -> str:
                 wvel_prev[w, 0] = wvel[w, 0]
                 wvel_prev[w, 1] = wvel[w, 1]
                 wpoint[w, 0] += dt * wvel[w, 0]
-                wpoint[w, 1] += dt * wvel[w, 1]""")
+                wpoint[w, 1] += dt * wvel[w, 1]
+                ax = wpoint[w, 0] - wref[w, 0]
+                ay = wpoint[w, 1] - wref[w, 1]
+                wmoved = max(wmoved, ax * ax + ay * ay)""")
+        wall_drift = "wmoved = 0.0\n" + wall_drift
         wall_drift = wall_drift.replace(
             "DAMP", "acc[A_DASH] -= (wdamp[w, 0] * vx + wdamp[w, 1] * vy) * dt" if pl.dashpots else "")
 
@@ -276,7 +284,7 @@ def step_source(pl: Plan) -> str:
 #   {"; ".join(pl.effects())}
 import numpy as np
 from numba import njit
-from reference_dem.neighbours import build_verlet, needs_rebuild, STATUS_OK, STATUS_NONFINITE, INFO_STATUS
+from reference_dem.neighbours import build_verlet, build_wall_candidates, STATUS_OK, STATUS_NONFINITE, INFO_STATUS
 from reference_dem.walls import span
 from reference_dem.assemble import (P_DT, P_G, P_KN, P_KT, P_CN, P_CT, P_TANPHI, P_COH, P_TANPHI_W, P_COH_W,
                                     P_SKIN, A_DASH, A_SLIP, A_BREAK, A_WALLWORK, H_FT, H_FN, H_OUT_FN,
@@ -285,7 +293,7 @@ from reference_dem.assemble import (P_DT, P_G, P_KN, P_KT, P_CN, P_CT, P_TANPHI,
 
 @njit(cache=True, error_model="numpy")
 def forces(p, pos, vel, omega, force, torque, rad, start, nbr, hist, wpoint, wnormal, wvel, wforce, whist, acc,
-           fdamp, tdamp, wdamp):
+           fdamp, tdamp, wdamp, wcand, wcount):
     """F(n+1) and torques at x(n+1) with v(n+1/2); wforce is the force of the discs on each wall."""
     n = pos.shape[0]
     nw = wpoint.shape[0]
@@ -304,21 +312,20 @@ def forces(p, pos, vel, omega, force, torque, rad, start, nbr, hist, wpoint, wno
             dist = np.sqrt(dx * dx + dy * dy)
             delta = rad[i] + rad[j] - dist
 {_ind(chr(10).join(pair), 12)}
-    # disc-wall contacts: i = disc, j = wall, n from the disc to the wall (= -wall normal)
-    for w in range(nw):
-        nx = -wnormal[w, 0]
-        ny = -wnormal[w, 1]
-        for i in range(n):
-            h = i * nw + w
-            delta = rad[i] - ((pos[i, 0] - wpoint[w, 0]) * wnormal[w, 0] + (pos[i, 1] - wpoint[w, 1]) * wnormal[w, 1])
-{_ind(wall_body, 12)}
+    # disc-wall contacts, over the candidates within r + skin: i = disc, j = wall, n from the disc to the wall
+    for c in range(wcount[0]):
+        h = wcand[c]
+        i = h // nw
+        w = h - i * nw
+        delta = rad[i] - ((pos[i, 0] - wpoint[w, 0]) * wnormal[w, 0] + (pos[i, 1] - wpoint[w, 1]) * wnormal[w, 1])
+{_ind(wall_body, 8)}
 
 
 @njit(cache=True, error_model="numpy")
 def run_chunk(nsteps, p, pos, vel, theta, omega, force, torque, rad, inv_m, inv_I,
               start, nbr, hist, start2, nbr2, hist2, cell_head, cell_next, ref_pos, info,
               wpoint, wnormal, wvel, wvel_prev, wforce, whist, moving, servo, starget, sgain, svmax, sscale, acc,
-              fdamp, tdamp, wdamp):
+              fdamp, tdamp, wdamp, wcand, wcount, wref):
     """Advance up to nsteps steps. Returns the number of whole steps done; info[INFO_STATUS] says why it stopped."""
     n = pos.shape[0]
     dt = p[P_DT]
@@ -335,19 +342,22 @@ def run_chunk(nsteps, p, pos, vel, theta, omega, force, torque, rad, inv_m, inv_
         if not np.isfinite(check):
             info[INFO_STATUS] = STATUS_NONFINITE
             return step
-        if moved > half_skin * half_skin:
+        if {rebuild}:
             if not build_verlet(pos, rad, p[P_SKIN], start, nbr, hist, start2, nbr2, hist2,
                                 cell_head, cell_next, ref_pos, info):
                 return step
+            build_wall_candidates(pos, rad, p[P_SKIN], wpoint, wnormal, wref, whist, wcand, wcount, p[P_KN],
+                                  p[P_KT], acc)
         forces(p, pos, vel, omega, force, torque, rad, start, nbr, hist, wpoint, wnormal, wvel, wforce, whist, acc,
-               fdamp, tdamp, wdamp)
+               fdamp, tdamp, wdamp, wcand, wcount)
     return nsteps
 '''
 
 
 def _separation_guard(release: str) -> str:
-    return "if delta <= 0.0:                                    # C12: in contact while overlap > 0\n" + \
-        _ind(release + "\ncontinue", 4)
+    """Out of contact: release and clear the history once, on the first step after the contact ended."""
+    return ("if delta <= 0.0:                                    # C12: in contact while overlap > 0\n"
+            "    if hist[h, H_OUT_OV] > 0.0:\n" + _ind(release, 8) + "\n    continue")
 
 
 # ----------------------------------------------------------------------------- compile & cache

@@ -18,7 +18,8 @@ from numba import njit
 
 from . import assemble as asm
 from .errors import EngineFailedError
-from .neighbours import INFO_NEED_CELLS, INFO_NEED_PAIRS, INFO_STATUS, STATUS_GROW, STATUS_NONFINITE, build_verlet
+from .neighbours import (INFO_NEED_CELLS, INFO_NEED_PAIRS, INFO_STATUS, STATUS_GROW, STATUS_NONFINITE,
+                         build_verlet, build_wall_candidates)
 from .timestep import check_time_step
 from .walls import span
 
@@ -99,6 +100,9 @@ class Simulation:
         self.p = self._params()
         self._alloc_lists(pairs=max(16, 4 * n), cells=max(16, 4 * n))
         self.ref_pos = np.zeros_like(self.pos)
+        self.wcand = np.zeros(max(n * nw, 1), dtype=np.int64)
+        self.wcount = np.zeros(1, dtype=np.int64)
+        self.wref = self.wpoint.copy()
         self._rebuild()
         self.step = 0
         self.t = 0.0
@@ -155,6 +159,8 @@ class Simulation:
             pairs = max(self.nbr.shape[0], int(1.5 * self.info[INFO_NEED_PAIRS]) + 16)
             cells = max(self.cell_head.shape[0], int(1.5 * self.info[INFO_NEED_CELLS]) + 16)
             self._alloc_lists(pairs, cells, keep=True)
+        build_wall_candidates(self.pos, self.rad, self.case.skin, self.wpoint, self.wnormal, self.wref, self.whist,
+                              self.wcand, self.wcount, self.p[asm.P_KN], self.p[asm.P_KT], self.acc)
 
     def _set_motions(self, motions):
         """Wall motions for a stage: prescribed velocities set, servo walls listed, the step re-assembled."""
@@ -187,7 +193,7 @@ class Simulation:
     def _forces(self):
         self.kernel.forces(self.p, self.pos, self.vel, self.omega, self.force, self.torque, self.rad, self.start,
                            self.nbr, self.hist, self.wpoint, self.wnormal, self.wvel, self.wforce, self.whist,
-                           self.acc, self.fdamp, self.tdamp, self.wdamp)
+                           self.acc, self.fdamp, self.tdamp, self.wdamp, self.wcand, self.wcount)
 
     def _start_half_step(self):
         """v(-dt/2) = v(0) - a(0) dt/2 with a(0) from F(x(0), v(0)); then F(0) is evaluated again at x(0)
@@ -223,7 +229,8 @@ class Simulation:
             self.inv_m, self.inv_I, self.start, self.nbr, self.hist, self.start2, self.nbr2, self.hist2,
             self.cell_head, self.cell_next, self.ref_pos, self.info, self.wpoint, self.wnormal, self.wvel,
             self.wvel_prev, self.wforce, self.whist, self.moving, self.servo, self.starget, self.sgain,
-            self.svmax, self.sscale, self.acc, self.fdamp, self.tdamp, self.wdamp)
+            self.svmax, self.sscale, self.acc, self.fdamp, self.tdamp, self.wdamp, self.wcand, self.wcount,
+            self.wref)
 
     def advance(self, nsteps: int) -> None:
         """Advance nsteps steps (compiled); grows the lists if needed; raises EngineFailedError on blow-up."""

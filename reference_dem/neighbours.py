@@ -13,6 +13,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .assemble import A_BREAK, H_FN, H_FT, H_OUT_FN, H_OUT_FT, H_OUT_OV
+
 # info[] slots written by build_verlet
 INFO_STATUS, INFO_NEED_PAIRS, INFO_NEED_CELLS, INFO_BUILDS = 0, 1, 2, 3
 STATUS_OK, STATUS_GROW, STATUS_NONFINITE = 0, 1, 2
@@ -116,3 +118,32 @@ def build_verlet(pos, rad, skin, start, nbr, hist, start2, nbr2, hist2, cell_hea
     info[INFO_BUILDS] += 1
     info[INFO_STATUS] = STATUS_OK
     return True
+
+
+@njit(cache=True, error_model="numpy")
+def build_wall_candidates(pos, rad, skin, wpoint, wnormal, wref, whist, wcand, wcount, kn, kt, acc):
+    """List the disc-wall pairs h = i * nw + w closer than r_i + skin (the wall loop visits only these).
+
+    A pair that leaves the list while its history still says 'in contact' is released here (its spring
+    energy booked as d_break), so that the history of every pair off the list is zero.
+    """
+    nw = wpoint.shape[0]
+    m = 0
+    for i in range(pos.shape[0]):
+        for w in range(nw):
+            h = i * nw + w
+            d = (pos[i, 0] - wpoint[w, 0]) * wnormal[w, 0] + (pos[i, 1] - wpoint[w, 1]) * wnormal[w, 1]
+            if d < rad[i] + skin:
+                wcand[m] = h
+                m += 1
+            elif whist[h, H_OUT_OV] > 0.0:
+                if kn > 0.0:
+                    acc[A_BREAK] += 0.5 * whist[h, H_FN] * whist[h, H_FN] / kn
+                if kt > 0.0:
+                    acc[A_BREAK] += 0.5 * whist[h, H_FT] * whist[h, H_FT] / kt
+                for c in (H_FN, H_FT, H_OUT_FN, H_OUT_FT, H_OUT_OV):
+                    whist[h, c] = 0.0
+    wcount[0] = m
+    for w in range(nw):
+        wref[w, 0] = wpoint[w, 0]
+        wref[w, 1] = wpoint[w, 1]

@@ -46,7 +46,7 @@ def _first_free(cx, cy, r, clear, xs, ys, rs, head, nxt, x0, y0, cell, ncx, ncy,
 
 
 def generate_assembly(radii, counts, seed, region, gap=0.0, key="particles.generate.region"):
-    """Return x, y, r arrays (discs listed largest first in placement order)."""
+    """Return x, y, r arrays, numbered in cell order (rows of cells, bottom to top)."""
     rng = np.random.default_rng(seed)
     r_all = np.repeat(np.asarray(radii, dtype=float), counts)
     r_all = r_all[rng.permutation(len(r_all))]
@@ -81,4 +81,7 @@ def generate_assembly(radii, counts, seed, region, gap=0.0, key="particles.gener
             raise CaseError(key, list(region),
                             f"a region large enough: disc {i} of {n} found no free place after {MAX_CANDIDATES} "
                             f"tries (requested area fraction {frac:.2f}; random placement jams near 0.5)")
-    return xs, ys, r_all.copy()
+    # number the discs in cell order (rows of cells of width 2 r_max, bottom to top): neighbours in space are
+    # neighbours in memory, which keeps the contact loop cache-friendly for large assemblies
+    order = np.lexsort((np.floor((xs - xmin) / cell), np.floor((ys - ymin) / cell)))
+    return xs[order], ys[order], r_all[order]
