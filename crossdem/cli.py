@@ -81,6 +81,8 @@ def _parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="time per step of the reference engine (writes a report)")
     b.add_argument("--out", default="reports/bench", help="report directory (default: reports/bench)")
     b.add_argument("--steps", type=int, default=20000, help="timed steps per configuration")
+    b.add_argument("--engines", default="reference,yade,liggghts", help="engines to time beside the reference")
+    b.add_argument("--sizes", default="1000,10000,100000", help="disc counts of the scaling section")
     return ap
 
 
@@ -193,7 +195,8 @@ def cmd_compare(args) -> int:
 
 def cmd_bench(args) -> int:
     from .bench import run_bench
-    run_bench(Path(args.out), steps=args.steps)
+    run_bench(Path(args.out), steps=args.steps, engines=[e for e in args.engines.split(",") if e],
+              sizes=[int(n) for n in args.sizes.split(",") if n])
     return EXIT_OK
 
 
