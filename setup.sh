@@ -16,6 +16,7 @@ fi
 .venv/bin/python -m pip install -q -e '.[test]'
 case "$mode" in
   test) .venv/bin/python -m pytest -q ;;
-  main) .venv/bin/crossdem run cases/biaxial46.toml --out runs/biaxial46 ;;
+  main) .venv/bin/crossdem run cases/biaxial46.toml --out runs/biaxial46
+        .venv/bin/crossdem compare cases/biaxial46.toml --engines reference,yade,liggghts ;;
   *) echo "usage: bash setup.sh [test|main]" >&2; exit 2 ;;
 esac
