@@ -17,6 +17,7 @@ fi
 case "$mode" in
   test) .venv/bin/python -m pytest -q ;;
   main) .venv/bin/crossdem run cases/biaxial46.toml --out runs/biaxial46
-        .venv/bin/crossdem compare cases/biaxial46.toml --engines reference,yade,liggghts ;;
+        # exit 3 means "the engines differ": a finding written in the report, not a failed job
+        .venv/bin/crossdem compare cases/biaxial46.toml --engines reference,yade,liggghts || [ $? -eq 3 ] ;;
   *) echo "usage: bash setup.sh [test|main]" >&2; exit 2 ;;
 esac
