@@ -237,6 +237,7 @@ def step_source(pl: Plan) -> str:
              "    moved = max(moved, mx * mx + my * my)      # for the Verlet-list check"]
     if tang:
         drift.append("    theta[i] += dt * omega[i]")
+        drift.append("    check += omega[i]                           # a non-finite spin stops the run too")
     servo = ""
     if pl.servo_walls:
         servo = textwrap.dedent("""\

@@ -158,6 +158,12 @@ class Simulation:
                 raise EngineFailedError(f"non-finite position at step {self.step} while building the neighbour list")
             pairs = max(self.nbr.shape[0], int(1.5 * self.info[INFO_NEED_PAIRS]) + 16)
             cells = max(self.cell_head.shape[0], int(1.5 * self.info[INFO_NEED_CELLS]) + 16)
+            if cells > max(256 * self.n, 1 << 22):     # the discs spread over a huge area: a blow-up, not a gas
+                lo, hi = self.pos.min(axis=0), self.pos.max(axis=0)
+                raise EngineFailedError(
+                    f"at step {self.step} the discs spread over [{lo[0]:.3g}, {hi[0]:.3g}] x [{lo[1]:.3g}, "
+                    f"{hi[1]:.3g}] m ({self.info[INFO_NEED_CELLS]} neighbour cells for {self.n} discs): "
+                    f"the run blew up")
             self._alloc_lists(pairs, cells, keep=True)
         build_wall_candidates(self.pos, self.rad, self.case.skin, self.wpoint, self.wnormal, self.wref, self.whist,
                               self.wcand, self.wcount, self.p[asm.P_KN], self.p[asm.P_KT], self.acc)
@@ -241,10 +247,10 @@ class Simulation:
             left -= done
             status = self.info[INFO_STATUS]
             if status == STATUS_NONFINITE:
-                bad = np.nonzero(~np.isfinite(self.pos).all(axis=1))[0]
+                bad = np.nonzero(~(np.isfinite(self.pos).all(axis=1) & np.isfinite(self.omega)))[0]
                 who = f"disc {int(bad[0])}" if bad.size else "a disc"
                 self.t = self.step * self.case.dt
-                raise EngineFailedError(f"non-finite position of {who} at step {self.step + 1} "
+                raise EngineFailedError(f"non-finite position or spin of {who} at step {self.step + 1} "
                                         f"(t = {(self.step + 1) * self.case.dt:.6g} s): the run blew up")
             if status == STATUS_GROW:
                 # this step has kicked and drifted but not rebuilt nor evaluated forces: finish it here
