@@ -5,9 +5,12 @@ represent; ``check(case)`` refuses the others before anything is written.
 """
 from .base import Adapter
 from .reference import ReferenceAdapter
+from .rigid import PymunkAdapter
+from .liggghts import LiggghtsAdapter
 from .yade import YadeAdapter
 
-ENGINES: dict[str, type[Adapter]] = {"reference": ReferenceAdapter, "yade": YadeAdapter}
+ENGINES: dict[str, type[Adapter]] = {"reference": ReferenceAdapter, "yade": YadeAdapter,
+                                     "liggghts": LiggghtsAdapter, "pymunk": PymunkAdapter}
 
 
 def get_adapter(name: str) -> Adapter:

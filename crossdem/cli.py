@@ -3,6 +3,9 @@
     crossdem run CASE [--engine reference] [--out DIR] [--set key=value ...] [--force]
     crossdem check CASE [--set key=value ...]
     crossdem bench [--out DIR]
+    crossdem sweep CASE --out DIR [--axes dt,rate,count,form,precision] [--engines reference,yade]
+    crossdem stability --out DIR [--engines reference,yade,liggghts] [--cases PATTERN,...]
+    crossdem stiffness CASE --out DIR [--factors 1,10,100] [--seeds 1,2,3,4]
 
 Exit status: 0 done, 1 the run failed (engine error, blow-up), 2 bad input (nothing written).
 """
@@ -83,6 +86,28 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--steps", type=int, default=20000, help="timed steps per configuration")
     b.add_argument("--engines", default="reference,yade,liggghts", help="engines to time beside the reference")
     b.add_argument("--sizes", default="1000,10000,100000", help="disc counts of the scaling section")
+    st = sub.add_parser("stability", help="run the hard cases (cases/hard) on every engine: stable / refused / failed",
+                        description="Run every hard case on every engine and write stability.csv, .md, .json, .png "
+                                    "to --out. Exit 1 only if the reference fails a criterion.")
+    st.add_argument("--out", required=True, help="report directory")
+    st.add_argument("--engines", default=None, help="comma-separated (default: every engine of adapters.ENGINES)")
+    st.add_argument("--cases", default=None, help="comma-separated parts of case file names (default: all)")
+    st.add_argument("--quiet", action="store_true", help="no progress lines")
+    st.add_argument("--jobs", type=int, default=1, help="external engines' cells run on this many threads")
+    st.add_argument("--quick", action="store_true",
+                    help="external engines: fixed-duration stages capped at 1e5 steps (said in the table)")
+    sf = sub.add_parser("stiffness", help="reference runs at Kn x 1, 10, 100 against pymunk's rigid limit",
+                        description="Run CASE on the reference with Kn, Kt x each factor (dashpot coefficients held, "
+                                    "dt scaled by the critical-step guard) and on pymunk (rigid contacts); write "
+                                    "stiffness.csv, stiffness.md and stiffness.png to --out.")
+    sf.add_argument("case")
+    sf.add_argument("--out", required=True, help="report directory (finished runs under it are reused)")
+    sf.add_argument("--factors", default="1,10,100", help="stiffness factors (default 1,10,100; above 100: --force)")
+    sf.add_argument("--seeds", default=None, help="packing seeds (default: the case's [compare] seeds)")
+    sf.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    sf.add_argument("--force", action="store_true", help="allow factors above 100")
+    from .sweep import add_parser as _add_sweep_parser
+    _add_sweep_parser(sub)
     return ap
 
 
@@ -200,9 +225,52 @@ def cmd_bench(args) -> int:
     return EXIT_OK
 
 
+def cmd_stability(args) -> int:
+    from adapters import ENGINES
+    from .stability import exit_status, run_suite, suite_cases
+    engines = [e for e in (args.engines or ",".join(ENGINES)).split(",") if e]
+    unknown = [e for e in engines if e not in ENGINES]
+    cases = suite_cases(args.cases)
+    if unknown or not cases:
+        _error(f"unknown engine(s) {', '.join(unknown)}: one of {', '.join(ENGINES)}" if unknown
+               else f"no hard case matches '{args.cases}'")
+        return EXIT_BAD_INPUT
+    verdicts = run_suite(Path(args.out), engines, cases, quiet=args.quiet, jobs=max(args.jobs, 1),
+                         max_stage_steps=100_000 if args.quick else None)
+    print((Path(args.out) / "stability.md").read_text().split("## Details")[0].rstrip())
+    print(f"results in {args.out}")
+    return exit_status(verdicts)
+
+
+def cmd_stiffness(args) -> int:
+    from .stiffness import stiffness_study
+    try:
+        factors = [float(x) for x in args.factors.split(",") if x.strip()]
+        seeds = [int(x) for x in args.seeds.split(",") if x.strip()] if args.seeds else None
+    except ValueError:
+        _error(f"--factors '{args.factors}' / --seeds '{args.seeds}': comma-separated numbers")
+        return EXIT_BAD_INPUT
+    try:
+        stiffness_study(args.case, Path(args.out), factors, seeds, args.overrides, force=args.force)
+    except (CaseError, UnsupportedEffectError, EngineMissingError) as e:
+        _error(str(e))
+        return EXIT_BAD_INPUT
+    except CrossdemError as e:
+        _error(str(e))
+        return EXIT_FAILED
+    print((Path(args.out) / "stiffness.md").read_text())
+    return EXIT_OK
+
+
+def cmd_sweep(args) -> int:
+    from .sweep import cli_sweep
+    return cli_sweep(args)
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    return {"run": cmd_run, "check": cmd_check, "bench": cmd_bench, "compare": cmd_compare}[args.command](args)
+    return {"run": cmd_run, "check": cmd_check, "bench": cmd_bench, "compare": cmd_compare,
+            "stability": cmd_stability, "stiffness": cmd_stiffness, "sweep": cmd_sweep}[args.command](args)
 
 
 if __name__ == "__main__":

@@ -23,8 +23,30 @@ from pathlib import Path
 import numpy as np
 
 EXIT_AGREE, EXIT_DISAGREE = 0, 3
+DILATANCY_RATE_ATOL = 0.1         # -d eps_v/d eps1 (no [compare] key yet)
 QUANTITIES = ["peak_stress_ratio", "eps1_at_peak", "eps_v_at_peak", "eps_v_end", "coordination_start",
-              "fabric_a_peak", "fabric_theta_peak_deg", "a_n_peak", "a_t_peak"]
+              "fabric_a_peak", "fabric_theta_peak_deg", "a_n_peak", "a_t_peak", "dilatancy_rate"]
+
+
+def rigid_limit_quantities(engine: str):
+    """None for an engine with the case's contact law; for a rigid-contact engine (pymunk: no Kn, Kt, dashpots)
+    the quantities it is compared on, those that do not depend on the contact stiffness."""
+    from adapters import ENGINES
+    cls = ENGINES.get(engine)
+    return tuple(cls.rigid_independent) if getattr(cls, "rigid_limit", False) else None
+
+
+def engine_label(engine: str) -> str:
+    return f"{engine} (rigid limit)" if rigid_limit_quantities(engine) is not None else engine
+
+
+def dilatancy_rate(spec) -> float:
+    """-d eps_v / d eps1 (positive: dilation), least squares over the last two thirds of the eps1 range."""
+    e1, ev = spec.eps1.to_numpy(dtype=float), spec.eps_v.to_numpy(dtype=float)
+    sel = np.isfinite(e1) & np.isfinite(ev) & (e1 >= np.nanmax(e1) / 3.0)
+    if sel.sum() < 3:
+        return float("nan")
+    return float(-np.polyfit(e1[sel], ev[sel], 1)[0])
 
 
 @dataclass
@@ -101,7 +123,8 @@ def branch_results(run_dir: Path) -> dict:
     q = {"peak_stress_ratio": float(spec.ratio.iloc[ipk]), "eps1_at_peak": float(spec.eps1.iloc[ipk]),
          "eps_v_at_peak": float(spec.eps_v.iloc[ipk]), "eps_v_end": float(spec.eps_v.iloc[-1]),
          "coordination_start": float(m.coordination.iloc[0]), "fabric_a_peak": float(mpk.a),
-         "fabric_theta_peak_deg": float(mpk.theta_a), "a_n_peak": float(mpk.a_n), "a_t_peak": float(mpk.a_t)}
+         "fabric_theta_peak_deg": float(mpk.theta_a), "a_n_peak": float(mpk.a_n), "a_t_peak": float(mpk.a_t),
+         "dilatancy_rate": dilatancy_rate(spec)}
     return {"run": run, "spec": spec, "points": pts, "measures": m, "q": q}
 
 
@@ -228,8 +251,8 @@ def fig_overlay(results: dict, branch: str, path: Path):
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.5, 7), sharex=True)
     for eng, r in results.items():
         s = r["spec"]
-        a1.plot(100 * s.eps1, s.ratio, color=COLORS.get(eng, None), label=eng, lw=1.2)
-        a2.plot(100 * s.eps1, 100 * s.eps_v, color=COLORS.get(eng, None), label=eng, lw=1.2)
+        a1.plot(100 * s.eps1, s.ratio, color=COLORS.get(eng, None), label=engine_label(eng), lw=1.2)
+        a2.plot(100 * s.eps1, 100 * s.eps_v, color=COLORS.get(eng, None), label=engine_label(eng), lw=1.2)
     a1.set_ylabel(r"$\sigma_1/\sigma_3$")
     a2.set_ylabel(r"$\varepsilon_v$ (%)")
     a2.set_xlabel(r"$\varepsilon_1$ (%)")
@@ -251,7 +274,7 @@ def fig_fabric(results: dict, branch: str, path: Path, bins: int = 18):
         c = np.radians(edges[:-1]) + w / 2
         ax.bar(np.concatenate([c, c + math.pi]), np.concatenate([counts, counts]), width=w,
                color=COLORS.get(eng, "0.5"), alpha=0.7, edgecolor="k", lw=0.3)
-        ax.set_title(f"{eng}: a = {r['q']['fabric_a_peak']:.2f}", fontsize=9)
+        ax.set_title(f"{engine_label(eng)}: a = {r['q']['fabric_a_peak']:.2f}", fontsize=9)
         ax.set_yticklabels([])
     fig.suptitle(f"Fig. 5 at peak, all engines, {branch}")
     fig.tight_layout()
@@ -342,14 +365,17 @@ def compare(case, engines: list[str], out: Path, overrides=(), log=print) -> tup
     for b in branches:
         for eng in engines[1:]:
             a, c = results[b][ref], results[b][eng]
+            rigid = rigid_limit_quantities(eng)     # a rigid-contact engine: another contact law by design
             t, d = divergence(a["run"], c["run"])
             info = classify_divergence(t, d, r_min, tol)
             div_curves[f"{ref}-{eng} {b}"] = (t, d)
             div_info[(b, eng)] = info
             verdicts.append(Verdict("divergence", b, "same-start divergence", f"{ref}/{eng}",
                                     f"first {info['first']:.2e} r_min, onset t = {info['onset_t']:.3g} s",
-                                    info["first"], tol["divergence_faithful_below"], info["class"] == "faithful",
-                                    info["class"]))
+                                    info["first"], tol["divergence_faithful_below"],
+                                    (info["class"] == "faithful") if rigid is None else None,
+                                    info["class"] if rigid is None else f"{info['class']}; rigid limit: "
+                                    "another contact law, so not judged"))
             # single-run comparison: pre-peak (before chaos) decides, the rest is informational
             e_pk = a["q"]["eps1_at_peak"]
             onset_eps = float(np.interp(info["onset_t"] if math.isfinite(info["onset_t"]) else 1e9,
@@ -358,7 +384,7 @@ def compare(case, engines: list[str], out: Path, overrides=(), log=print) -> tup
                 for rng, lo, hi in (("pre-peak", 0.0, 0.9 * e_pk), ("peak", 0.9 * e_pk, min(1.1 * e_pk, 0.15)),
                                     ("post-peak", min(1.1 * e_pk, 0.15), 0.15)):
                     rms = curve_rms(a["spec"], c["spec"], col, lo, hi)
-                    if rms != rms:           # an empty range (e.g. the peak at the end): nothing to judge
+                    if rms != rms or rigid is not None:     # an empty range; a rigid limit: curves differ
                         continue
                     decisive = hi <= onset_eps
                     verdicts.append(Verdict("same-start", b, f"{col} RMS, {rng}", f"{ref}/{eng}",
@@ -371,13 +397,18 @@ def compare(case, engines: list[str], out: Path, overrides=(), log=print) -> tup
                                  ("coordination_start", "coordination_atol", False),
                                  ("fabric_a_peak", "fabric_a_atol", False),
                                  ("fabric_theta_peak_deg", "fabric_theta_atol_deg", False),
-                                 ("a_n_peak", "fabric_a_atol", False), ("a_t_peak", "fabric_a_atol", False)):
+                                 ("a_n_peak", "fabric_a_atol", False), ("a_t_peak", "fabric_a_atol", False),
+                                 ("dilatancy_rate", "dilatancy_rate_atol", False)):
+                if rigid is not None and qn not in rigid:
+                    continue
                 va, vc = a["q"][qn], c["q"][qn]
                 diff = abs(va - vc) / abs(va) if rel else abs(va - vc)
                 decisive = qn == "coordination_start"
+                lim = tol.get(key, DILATANCY_RATE_ATOL)
                 verdicts.append(Verdict("same-start", b, qn, f"{ref}/{eng}", f"{va:.4g} / {vc:.4g}", diff,
-                                        tol[key], (diff <= tol[key]) if decisive else None,
-                                        "" if decisive else "single packing: judged by the ensemble"))
+                                        lim, (diff <= lim) if decisive else None,
+                                        "" if decisive else "single packing: judged by the ensemble"
+                                        + ("; rigid limit" if rigid is not None else "")))
         for eng in engines:
             en = results[b][eng]["run"].meta.get("energy", {}).get("balance_error_rel", float("nan"))
             if en == en:
@@ -395,16 +426,20 @@ def compare(case, engines: list[str], out: Path, overrides=(), log=print) -> tup
     if len(seeds) >= 2:
         for b in branches:
             for eng in engines[1:]:
-                for qn in QUANTITIES:
+                rigid = rigid_limit_quantities(eng)
+                for qn in (QUANTITIES if rigid is None else [q for q in QUANTITIES if q in rigid]):
                     xa = [r["q"][qn] for r in ens[b][ref]]
                     xc = [r["q"][qn] for r in ens[b][eng]]
                     diff, lim, ok = ensemble_test(xa, xc, tol["ensemble_k"])
                     verdicts.append(Verdict("ensemble", b, qn, f"{ref}/{eng}",
                                             f"{np.mean(xa):.4g} +- {np.std(xa, ddof=1):.2g} / "
-                                            f"{np.mean(xc):.4g} +- {np.std(xc, ddof=1):.2g}", abs(diff), lim, ok,
-                                            f"n = {len(xa)} packings"))
+                                            f"{np.mean(xc):.4g} +- {np.std(xc, ddof=1):.2g}", abs(diff), lim,
+                                            ok if rigid is None else None,
+                                            f"n = {len(xa)} packings" + ("" if rigid is None else
+                                            "; rigid limit: the reference at the case's Kn is not rigid, see "
+                                            "crossdem stiffness")))
     # contact-level verification
-    ver = verification(engines, out, log)
+    ver = verification([e for e in engines if rigid_limit_quantities(e) is None], out, log)
     for row in ver:
         lim = tol["verification_rtol"] + row.get("tolerance", 0.0)     # + the counting resolution of a duration
         verdicts.append(Verdict("verification", row["case"], row["quantity"], row["engine"],
@@ -453,8 +488,10 @@ def write_page(case, engines, verdicts, figs, tol, agree, out: Path, div_info, r
     summary_rows = []
     for b, res in results.items():
         for eng, r in res.items():
-            summary_rows.append(f"<tr><td>{b}</td><td>{eng}</td>" + "".join(
-                f"<td>{r['q'][q]:.4g}</td>" for q in QUANTITIES) + "</tr>")
+            rigid = rigid_limit_quantities(eng)
+            summary_rows.append(f"<tr><td>{b}</td><td>{html.escape(engine_label(eng))}</td>" + "".join(
+                f"<td>{r['q'][q]:.4g}</td>" if rigid is None or q in rigid else "<td>n/a (stiffness)</td>"
+                for q in QUANTITIES) + "</tr>")
     imgs = "\n".join(f"<figure><img src='{f}' alt='{f}'><figcaption>{f}</figcaption></figure>" for f in figs)
     div = "".join(f"<li>{b}, reference vs {e}: <b>{i['class']}</b> (first snapshot {i['first']:.2e} r_min, "
                   f"onset of divergence at t = {i['onset_t']:.3g} s)</li>" for (b, e), i in div_info.items())

@@ -1,0 +1,924 @@
+"""LIGGGHTS-PUBLIC 3.8.0 (Debian package ``liggghts``): template, profile and reader.
+
+Template (pure text, no subprocess): a case becomes one deterministic input deck ``in.deck``, a
+data file ``discs.data`` and one STL mesh per wall (in strips). Profile: ``liggghts -echo screen
+-in in.deck`` serially or under ``mpirun -np N`` (``--engine-opt np=N``), unbuffered. Mapping (the
+same table is in ARCHITECTURE.md; facts from ../shared/docs/notes/engines-yade-liggghts.md and
+the LIGGGHTS-PUBLIC sources):
+
+| case | LIGGGHTS |
+|---|---|
+| 2D discs (C1) | `dimension 2`, `boundary f f p`, `fix enforce2d`; `read_data` with density rho t (LIGGGHTS' 2D mass is pi r^2 density); `fix nve/sphere` uses I = m r^2 / 2 in 2D |
+| normal_spring (total, clip) | `pair_style gran model hooke/stiffness tangential history absolute_damping on limitForce on`, `kn` per type pair (1 disc, 2 wall) |
+| normal_spring tension = allow | `limitForce off` (only without coulomb: LIGGGHTS' cap uses abs(Fn)) |
+| tangential_spring (lever contact_point) | `kt` per type pair; LIGGGHTS' lever is R - overlap/2 for pairs and walls |
+| dashpots | `gamman_abs = beta Kn`, `gammat_abs = beta Kt` (tangential dashpot only while sticking, as C9) |
+| coulomb | `coefficientFriction` tan(phi) disc-disc, tan(wall_phi) disc-wall |
+| gravity | `fix gravity g vector 0 -1 0`, only if listed |
+| walls (axis-aligned lines) | STL meshes spanning the fixed box in strips, `fix mesh/surface/stress`, all in one `fix wall/gran` |
+| fixed / velocity walls | `fix move/mesh linear/variable`, velocities from index-style lists advanced by `next` per stage |
+| servo wall (C11) | `fix mesh/surface/stress/servo`, axis = wall normal, target_val F_t, vel_max v_max, kp = G F_t / v_max (LIGGGHTS: v = vel_max kp (F_t - abs(F))/F_t) |
+| velocity / rest stage of a servo wall | the same servo with target 2^996 and kp = abs(v) / vel_max (exact); at rest kp 0 |
+| stages, stop criteria | `run N pre no post no` in chunks up to the next check, snapshot or series row; equal-style variables and `if ... jump` |
+| start (C10) | one step early, from x(-dt) = x(0) - dt v(-dt/2): LIGGGHTS' first step lands on x(0) and evaluates F(0) exactly as the reference |
+
+Refused before any file is written: cohesion, incremental normal spring, tension 'allow' with a
+slip law, lever 'radius' with a tangential spring, a tangential spring without a slip law when
+the normal force can be clipped to zero (LIGGGHTS caps at mu abs(Fn) even for a huge mu),
+walls that are not axis-aligned or that move along themselves (meshes must stay inside the box),
+a servo target that changes during the run (LIGGGHTS' gain is relative to the target), several
+servo v_max on one wall or a faster velocity stage (vel_max is read at set-up only), wall speeds
+of skin / (2 dt) or more.
+
+Differences that remain (measured in tests/test_liggghts.py): LIGGGHTS projects the shear
+displacement onto the new tangent plane where the reference turns it exactly (O(dtheta^2) per
+step); after a stage change a servo-mesh wall follows its new motion one step late (LIGGGHTS
+computes a servo's velocity at the end of a step, before the stage check); the rotation angle
+theta is not integrated (NaN); the series has kinetic energies only.
+
+Reader: LIGGGHTS' own output (rows printed at the chunk ends, ``write_dump`` snapshots) into the
+common format. The local computes recompute forces at the end of the step with the whole-step
+velocities, so the reader rebuilds each contact force as LIGGGHTS applied it: the overlap and the
+shear history as dumped, the half-step velocities v(n-1/2) = v(n) - dt f(n) / 2m of both bodies,
+the wall's velocity in that step (fixed walls 0, moved walls their stage velocity, servo walls
+from a two-step window of their position).
+"""
+from __future__ import annotations
+
+import math
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from reference_dem.errors import CaseError, EngineMissingError, ResultError, UnsupportedEffectError
+
+from .external import ExternalAdapter, Profile
+
+HUGE_TARGET = 2.0 ** 996     # servo target of a wall moving at a prescribed speed (|F| is lost against it)
+STRIP_DIAMETERS = 3.0        # strip length in disc diameters (long triangles trip an assertion, see the notes)
+SLIP_TOL = 1e-12             # |kt shear| >= cap (1 - SLIP_TOL): the contact slid in its last step
+VERSION_PREFIX = "LIGGGHTS (Version"
+
+
+def _f(x: float) -> str:
+    return repr(float(x))
+
+
+def _axis(wall) -> tuple[int, int]:
+    nx, ny = wall.normal
+    for axis, comp in ((0, nx), (1, ny)):
+        if abs(abs(comp) - 1.0) < 1e-12:
+            return axis, (1 if comp > 0 else -1)
+    raise UnsupportedEffectError("liggghts", f"wall '{wall.name}'", "LIGGGHTS mesh walls here are axis-aligned "
+                                 f"strips spanning the box; normal {list(wall.normal)} is not")
+
+
+# ----------------------------------------------------------------------------- profile
+class LiggghtsProfile(Profile):
+    """``liggghts`` serially, or under ``mpirun -np N``; output unbuffered (an MPI abort swallows buffered text)."""
+
+    def __init__(self, np_ranks: int = 1, timeout_s: float = 3600.0):
+        prefix, env = [], {}
+        self.np = np_ranks
+        if np_ranks > 1:
+            prefix = ["mpirun", "-np", str(np_ranks)]
+            if hasattr(os, "geteuid") and os.geteuid() == 0:
+                prefix.insert(1, "--allow-run-as-root")
+            if np_ranks > (os.cpu_count() or 1):
+                prefix.insert(1, "--oversubscribe")
+            env = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
+                   "OMPI_MCA_btl_vader_single_copy_mechanism": "none"}
+        if shutil.which("stdbuf"):
+            prefix += ["stdbuf", "-o0", "-e0"]
+        super().__init__("liggghts", "install it with `apt-get install liggghts`", prefix=prefix, env=env,
+                         timeout_s=timeout_s)
+
+    def which(self) -> str:
+        path = super().which()
+        if self.np > 1 and shutil.which("mpirun") is None:
+            raise EngineMissingError("executable 'mpirun' not found on PATH (needed for np > 1): install it with "
+                                     "`apt-get install openmpi-bin`")
+        return path
+
+    def version(self, args=("-log", "none", "-h")) -> str:
+        text = Profile.version(self, args)          # -log none: no log.liggghts in the caller's directory
+        return text if text.startswith(VERSION_PREFIX) else f"unknown ({text[:80]})"
+
+
+# ----------------------------------------------------------------------------- adapter
+class LiggghtsAdapter(ExternalAdapter):
+    name = "liggghts"
+    supported_effects = frozenset({"gravity", "normal_spring", "tangential_spring", "dashpots", "coulomb"})
+
+    def check(self, case) -> None:
+        if case.branches and self.prepare_with_reference:
+            # the main stages are the reference's (ExternalAdapter.run); LIGGGHTS runs each branch
+            from reference_dem.case import branch_case, state_of_case
+            for b in case.branches:
+                self.check(branch_case(case, b, state_of_case(case)))
+            return
+        super().check(case)
+        e = case.effects
+        ns = e["normal_spring"].params
+        if ns["form"] != "total":
+            raise UnsupportedEffectError(self.name, "normal_spring.form = incremental",
+                                         "hooke/stiffness uses the total overlap")
+        if ns["tension"] != "clip" and "coulomb" in e:
+            raise UnsupportedEffectError(self.name, "normal_spring.tension = allow with coulomb",
+                                         "with limitForce off LIGGGHTS caps the tangential force at mu abs(Fn), "
+                                         "so a tensile contact still has friction")
+        if "tangential_spring" in e and e["tangential_spring"].params["lever"] != "contact_point":
+            raise UnsupportedEffectError(self.name, "tangential_spring.lever = radius",
+                                         "LIGGGHTS' lever arm is R - overlap/2 (set lever = \"contact_point\")")
+        if "coulomb" in e:
+            c = e["coulomb"].params
+            if c["cohesion"] > 0 or c["wall_cohesion"] > 0:
+                raise UnsupportedEffectError(self.name, "coulomb.cohesion",
+                                             "tangential history has no cohesion C in the slip law")
+        elif "tangential_spring" in e and ns["tension"] == "clip" and "dashpots" in e:
+            raise UnsupportedEffectError(self.name, "tangential_spring without coulomb",
+                                         "LIGGGHTS always caps the tangential force at mu abs(Fn): where the dashpot "
+                                         "clips Fn to 0 it would release the spring, which the case does not do")
+        skin = case.skin
+        vlim = skin / (2.0 * case.dt)
+        for w in case.walls:
+            _axis(w)
+            servo = [st.walls[w.name] for st in case.stages if st.walls[w.name].kind == "servo"]
+            if servo:
+                vmaxes = {m.v_max for m in servo}
+                if len(vmaxes) > 1:
+                    raise UnsupportedEffectError(self.name, f"wall '{w.name}' servo v_max {sorted(vmaxes)}",
+                                                 "LIGGGHTS reads a servo's vel_max only at set-up: all servo stages of "
+                                                 "a wall need the same v_max")
+                for st in case.stages:
+                    m = st.walls[w.name]
+                    if m.kind == "velocity" and math.hypot(*m.velocity) > servo[0].v_max:
+                        raise UnsupportedEffectError(self.name, f"wall '{w.name}' velocity {list(m.velocity)} in "
+                                                     f"stage '{st.name}'", "a servo wall moves at most at its servo "
+                                                     f"v_max {servo[0].v_max:g} m/s in LIGGGHTS")
+        for st in case.stages:
+            for w in case.walls:
+                m = st.walls[w.name]
+                if m.kind == "velocity":
+                    vx, vy = m.velocity
+                    along = vx * w.normal[0] + vy * w.normal[1]
+                    if abs(vx * w.normal[1] - vy * w.normal[0]) > 1e-12 * max(abs(along), 1e-300):
+                        raise UnsupportedEffectError(self.name, f"wall '{w.name}' velocity {[vx, vy]}",
+                                                     "a mesh wall may only move along its normal (its strips "
+                                                     "span the fixed box and would leave it)")
+                    speed = abs(along)
+                elif m.kind == "servo":
+                    if m.target_scale:
+                        raise UnsupportedEffectError(self.name, f"wall '{w.name}' servo target_scale",
+                                                     "LIGGGHTS' servo gain is relative to its target (v = vel_max kp "
+                                                     "(F_t - |F|)/F_t), so a target that changes during the run "
+                                                     "cannot keep the gain G of C11")
+                    speed = m.v_max
+                else:
+                    speed = 0.0
+                if speed >= vlim:
+                    raise UnsupportedEffectError(self.name, f"wall '{w.name}' speed {speed:g} m/s in stage "
+                                                 f"'{st.name}'", f"LIGGGHTS needs wall speeds below skin/(2 dt) = "
+                                                 f"{vlim:g} m/s (raise neighbours.skin)")
+
+    def profile(self, np: int | str = 1, timeout_s: float = 3600.0, **_) -> Profile:
+        try:
+            n = int(np)
+        except (TypeError, ValueError):
+            raise CaseError("--engine-opt np", np, "a whole number of MPI ranks >= 1") from None
+        if n < 1 or float(np) != n:
+            raise CaseError("--engine-opt np", np, "a whole number of MPI ranks >= 1")
+        return LiggghtsProfile(n, timeout_s=float(timeout_s))
+
+    # -------------------------------------------------------------- template
+    def write_input(self, case, engine_dir: Path, **_) -> list[str]:
+        for name, text in deck(case).items():
+            (engine_dir / name).write_text(text)
+        return ["-echo", "screen", "-in", "in.deck", "-log", "log.liggghts"]
+
+    # -------------------------------------------------------------- reader
+    def read_output(self, case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
+        return read_liggghts(case, engine_dir, out_dir, meta)
+
+
+# ----------------------------------------------------------------------------- template
+def _box(case):
+    """The fixed box: discs and walls, plus on each side the distance the walls (or, where no wall
+    faces that side, the free discs) can travel, plus a disc diameter."""
+    p = case.particles
+    rmax = float(p.r.max())
+    xs = [float((p.x - p.r).min()), float((p.x + p.r).max())] + [w.point[0] for w in case.walls]
+    ys = [float((p.y - p.r).min()), float((p.y + p.r).max())] + [w.point[1] for w in case.walls]
+    size = max(max(xs) - min(xs), max(ys) - min(ys), 4 * rmax)
+    g = case.param("gravity", "g") if case.has("gravity") else 0.0
+    total_t = sum(st.duration for st in case.stages)
+    speed0 = float(np.max(np.hypot(p.vx, p.vy) + np.abs(p.omega) * p.r)) if p.n else 0.0
+    free = (2.0 * speed0 + g * total_t) * total_t          # a loose bound: collisions, free fall
+    travel = 0.0
+    for w in case.walls:
+        d = 0.0
+        for st in case.stages:
+            m = st.walls[w.name]
+            if m.kind == "velocity":
+                d += math.hypot(*m.velocity) * st.duration
+            elif m.kind == "servo":
+                d += m.v_max * st.duration
+        travel = max(travel, d)
+    walled = min(travel, 2.0 * size)
+    faces = {_axis(w) for w in case.walls}          # (axis, sense): a wall facing +x bounds the low-x side
+    pad = 2.0 * rmax + case.skin
+
+    def margin(axis, sense):
+        return (walled if (axis, sense) in faces else free) + pad
+    zh = 2.0 * rmax + case.skin                 # periodic z: no disc meets its own image
+    return (min(xs) - margin(0, 1), max(xs) + margin(0, -1), min(ys) - margin(1, 1), max(ys) + margin(1, -1),
+            -zh, zh)
+
+
+def _stl(wall, point, box, dmax: float) -> str:
+    """The wall line through point inside the box as strips of two triangles each, z in [-zh/2, zh/2]."""
+    xlo, xhi, ylo, yhi, zlo, zhi = box
+    axis, _ = _axis(wall)
+    lo, hi = (ylo, yhi) if axis == 0 else (xlo, xhi)
+    eps = 1e-6 * (hi - lo)
+    lo, hi = lo + eps, hi - eps
+    n = max(2, int(math.ceil((hi - lo) / (STRIP_DIAMETERS * dmax))))
+    zh = 0.5 * zhi
+    c = float(point[axis])
+    L = [f"solid {wall.name}"]
+    nv = (1.0, 0.0, 0.0) if axis == 0 else (0.0, 1.0, 0.0)
+    for k in range(n):
+        s0 = lo + (hi - lo) * k / n
+        s1 = lo + (hi - lo) * (k + 1) / n
+        if axis == 0:
+            A, B, C, D = (c, s0, -zh), (c, s1, -zh), (c, s1, zh), (c, s0, zh)
+        else:
+            A, B, C, D = (s0, c, -zh), (s1, c, -zh), (s1, c, zh), (s0, c, zh)
+        for tri in ((A, B, C), (A, C, D)):
+            L.append(f"  facet normal {nv[0]!r} {nv[1]!r} {nv[2]!r}")
+            L.append("    outer loop")
+            for v in tri:
+                L.append(f"      vertex {_f(v[0])} {_f(v[1])} {_f(v[2])}")
+            L.append("    endloop")
+            L.append("  endfacet")
+    L.append(f"endsolid {wall.name}")
+    return "\n".join(L) + "\n"
+
+
+def _pairs(x, r):
+    """Disc pairs (i < j) with overlap > 0 (a cell grid, numpy only)."""
+    n = len(r)
+    if n < 2:
+        return np.zeros(0, int), np.zeros(0, int)
+    cell = 2.0 * float(r.max())
+    ij = np.floor((x - x.min(axis=0)) / cell).astype(np.int64)
+    ny = int(ij[:, 1].max()) + 3
+    key = (ij[:, 0] + 1) * ny + (ij[:, 1] + 1)
+    order = np.argsort(key, kind="stable")
+    skey = key[order]
+    I, J = [], []
+    for off in (0, ny - 1, ny, ny + 1, 1):
+        lo = np.searchsorted(skey, key + off, "left")
+        cnt = np.searchsorted(skey, key + off, "right") - lo
+        ii = np.repeat(np.arange(n), cnt)
+        first = np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)
+        jj = order[first + np.arange(cnt.sum())]
+        if off == 0:
+            keep = ii < jj
+            ii, jj = ii[keep], jj[keep]
+        I.append(ii)
+        J.append(jj)
+    i, j = np.concatenate(I), np.concatenate(J)
+    i, j = np.minimum(i, j), np.maximum(i, j)
+    d = x[j] - x[i]
+    hit = (d[:, 0] ** 2 + d[:, 1] ** 2) < (r[i] + r[j]) ** 2
+    return i[hit], j[hit]
+
+
+def _setup_acceleration(case, x, v, w, wall_points):
+    """LIGGGHTS' set-up force (run with set-up): as a step, but no shear history increment, so a
+    contact's tangential force is its dashpot alone (stick branch, also on frictionless walls), and
+    mesh walls at rest. Returns the accelerations (with gravity) and angular accelerations."""
+    P = _params(case)
+    p = case.particles
+    r = np.asarray(p.r, float)
+    m = case.mass()
+    inertia = case.inertia()
+    f = np.zeros_like(x)
+    tq = np.zeros(len(r))
+    i, j = _pairs(x, r)
+    if len(i):
+        d = x[j] - x[i]
+        dist = np.hypot(d[:, 0], d[:, 1])
+        nx, ny = d[:, 0] / dist, d[:, 1] / dist
+        delta = r[i] + r[j] - dist
+        vr = v[i] - v[j]
+        vn = vr[:, 0] * nx + vr[:, 1] * ny
+        fn = P["kn"] * delta + P["cn"] * vn
+        if P["clip"]:
+            fn = np.maximum(fn, 0.0)
+        ci, cj = r[i] - 0.5 * delta, r[j] - 0.5 * delta
+        ft = P["ct"] * (-vr[:, 0] * ny + vr[:, 1] * nx + w[i] * ci + w[j] * cj)
+        fx, fy = fn * nx - ft * ny, fn * ny + ft * nx
+        np.add.at(f[:, 0], i, -fx)
+        np.add.at(f[:, 1], i, -fy)
+        np.add.at(f[:, 0], j, fx)
+        np.add.at(f[:, 1], j, fy)
+        np.add.at(tq, i, -ci * ft)
+        np.add.at(tq, j, -cj * ft)
+    for k, wl in enumerate(case.walls):
+        wn = np.asarray(wl.normal, float)
+        delta = r - ((x[:, 0] - wall_points[k][0]) * wn[0] + (x[:, 1] - wall_points[k][1]) * wn[1])
+        hit = delta > 0.0
+        nx, ny = -wn[0], -wn[1]
+        vn = v[hit, 0] * nx + v[hit, 1] * ny
+        fn = P["kn"] * delta[hit] + P["cn"] * vn
+        if P["clip"]:
+            fn = np.maximum(fn, 0.0)
+        ci = r[hit] - 0.5 * delta[hit]
+        ft = P["ct"] * (-v[hit, 0] * ny + v[hit, 1] * nx + w[hit] * ci)
+        f[hit, 0] -= fn * nx - ft * ny
+        f[hit, 1] -= fn * ny + ft * nx
+        tq[hit] -= ci * ft
+    a = f / m[:, None]
+    if case.has("gravity"):
+        a[:, 1] -= case.param("gravity", "g")
+    return a, tq / inertia
+
+
+def start_state(case):
+    """LIGGGHTS starts one step early, at x(-dt) = x(0) - dt v(-dt/2), with walls moving in stage 0 one
+    step back, so that its first step lands on x(0) and evaluates F(0) exactly as the reference does
+    (v(-dt/2) in the dashpots, one shear increment, servo velocities from F(0) next). The start
+    velocities v_L are solved so that LIGGGHTS' first half kick v_L + dt a_setup(v_L)/2 gives the
+    reference's v(-dt/2) (C10). Returns x(-dt), v_L, omega_L, wall points at -dt."""
+    from reference_dem.engine import Simulation
+    sim = Simulation(case, force_dt=True)         # v(-dt/2) = v(0) - a(0) dt/2 from F(x(0), v(0))
+    dt = case.dt
+    vh = sim.vel.copy()
+    wh = sim.omega.copy() if case.has("tangential_spring") else np.asarray(case.particles.omega, float).copy()
+    x = sim.pos - dt * vh
+    points = []
+    for wl in case.walls:
+        m = wl.motion            # the reference's F(0) sees the walls' own motion, stage 0 starts after it
+        shift = np.asarray(m.velocity, float) * dt if m.kind == "velocity" and _wall_kinds_one(case, wl) == "moved" \
+            else np.zeros(2)
+        points.append(np.asarray(wl.point, float) - shift)
+    v, w = vh.copy(), wh.copy()
+    rot = case.has("tangential_spring")
+    for _ in range(60):
+        a, alpha = _setup_acceleration(case, x, v, w, points)
+        v_new = vh - 0.5 * dt * a
+        w_new = wh - 0.5 * dt * alpha if rot else wh
+        change = max(float(np.max(np.abs(v_new - v), initial=0.0)), float(np.max(np.abs(w_new - w), initial=0.0)))
+        v, w = v_new, w_new
+        if change == 0.0:
+            break
+    return x, v, w, points
+
+
+def _data(case, state) -> str:
+    p = case.particles
+    box = _box(case)
+    x, v, w, _ = state
+    rho_areal = case.density * case.thickness
+    L = [f"crossdem discs of case '{case.name}' at t = -dt (C1: LIGGGHTS' 2D mass is pi r^2 density, "
+         "density = rho t)", "", f"{p.n} atoms", "2 atom types", "",
+         f"{_f(box[0])} {_f(box[1])} xlo xhi", f"{_f(box[2])} {_f(box[3])} ylo yhi",
+         f"{_f(box[4])} {_f(box[5])} zlo zhi", "", "Atoms", ""]
+    for k in range(p.n):
+        L.append(f"{k + 1} 1 {_f(2.0 * p.r[k])} {_f(rho_areal)} {_f(x[k, 0])} {_f(x[k, 1])} 0.0")
+    L += ["", "Velocities", ""]
+    for k in range(p.n):
+        L.append(f"{k + 1} {_f(v[k, 0])} {_f(v[k, 1])} 0.0 0.0 0.0 {_f(w[k])}")
+    return "\n".join(L) + "\n"
+
+
+def _wall_kinds_one(case, wall) -> str:
+    kinds = {st.walls[wall.name].kind for st in case.stages}
+    return "servo" if "servo" in kinds else "moved" if "velocity" in kinds else "static"
+
+
+def _wall_kinds(case) -> list[str]:
+    """'static' (fixed throughout), 'moved' (fixed / velocity stages: move/mesh), 'servo' (a servo in some stage)."""
+    return [_wall_kinds_one(case, w) for w in case.walls]
+
+
+def _servo_vel_max(case, wall) -> float:
+    """The one vel_max of a servo wall: LIGGGHTS reads vel_max only at set-up (fix_modify vel_max is not used
+    before the next init), so every stage of the wall is expressed with it (check() makes sure it can be)."""
+    return max(st.walls[wall.name].v_max for st in case.stages if st.walls[wall.name].kind == "servo")
+
+
+def _servo_settings(case, wall, m) -> tuple[float, float] | None:
+    """(target_val, kp) that give the wall motion m on a servo mesh, None for a wall at rest."""
+    vmax = _servo_vel_max(case, wall)
+    if m.kind == "servo":
+        return m.target_force, m.gain * m.target_force / vmax        # v = vel_max kp (F_t - |F|) / F_t
+    if m.kind == "velocity":
+        along = m.velocity[0] * wall.normal[0] + m.velocity[1] * wall.normal[1]
+        if along != 0.0:                       # v = vel_max kp (1 - |F| / 2^996) = vel_max kp exactly
+            return math.copysign(HUGE_TARGET, along), abs(along) / vmax
+    return None
+
+
+def _motion_commands(case, motions, kinds, first: bool) -> list[str]:
+    """Commands that put each servo wall into its motion (name -> WallMotion) at a stage start (the moved
+    walls follow their index-style velocity lists); first: stage 0, set by the definitions."""
+    L = []
+    if first:
+        return L
+    for k, w in enumerate(case.walls):
+        if kinds[k] != "servo":
+            continue
+        st = _servo_settings(case, w, motions[w.name])
+        if st is None:
+            L.append(f"fix_modify w{k} ctrlParam 0.0 0.0 0.0")
+        else:
+            L += [f"fix_modify w{k} integrate start", f"fix_modify w{k} target_val {_f(st[0])}",
+                  f"fix_modify w{k} ctrlParam {_f(st[1])} 0.0 0.0"]
+    return L
+
+
+def _servo_definition(case, k: int, w) -> list[str]:
+    m = case.stages[0].walls[w.name]
+    nx, ny = w.normal
+    vmax = _servo_vel_max(case, w)
+    head = (f"fix w{k} all mesh/surface/stress/servo file wall_{k}_{w.name}.stl type 2 com {_f(w.point[0])} "
+            f"{_f(w.point[1])} 0.0 ctrlPV force axis {_f(nx)} {_f(ny)} 0.0 vel_max {_f(vmax)}")
+    st = _servo_settings(case, w, m)
+    L = [f"# {w.name}: servo mesh, axis = wall normal. C11 v = G (F_t - |F|) clipped at v_max is LIGGGHTS' "
+         "v = vel_max kp (F_t - |F|)/F_t with kp = G F_t / vel_max;",
+         "#   a stage at velocity v along the normal: target 2^996, kp = |v| / vel_max; at rest: kp 0"]
+    if st is None:
+        return L + [head + " target_val 1.0 kp 1.0", f"fix_modify w{k} integrate stop   # at rest until it moves"]
+    return L + [head + f" target_val {_f(st[0])} kp {_f(st[1])}"]
+
+
+def _criteria(case, st, k_stage: int) -> str:
+    names = [w.name for w in case.walls]
+    rot = case.has("tangential_spring")
+    terms = []
+    for c, v in st.until.items():
+        if c == "kinetic_energy_below":
+            terms.append(f"((v_ket{'+v_ker' if rot else ''})<{_f(v)})")
+        elif c == "servo_force_within":
+            servo = [(k, st.walls[n]) for k, n in enumerate(names) if st.walls[n].kind == "servo"]
+            if not servo:
+                terms.append("0")
+            for k, m in servo:
+                terms.append(f"(abs(abs(v_w{k}fn)-{_f(m.target_force)})/{_f(m.target_force)}<{_f(v)})")
+        elif c == "axial_strain_above":
+            terms.append(f"((v_H0-v_H)/v_H0>{_f(v)})")
+        elif c == "wall_force_above":
+            for wname, f in v.items():
+                terms.append(f"(abs(v_w{names.index(wname)}fn)>{_f(f)})")
+    return "&&".join(terms) if terms else "0"
+
+
+def deck(case) -> dict[str, str]:
+    """All input files of a case: {file name: text}. Deterministic; one block per listed effect."""
+    e = case.effects
+    p = case.particles
+    box = _box(case)
+    dmax = 2.0 * float(p.r.max())
+    nw = len(case.walls)
+    kinds = _wall_kinds(case)
+    rot = "tangential_spring" in e
+    kn = e["normal_spring"].params["kn"]
+    clip = e["normal_spring"].params["tension"] == "clip"
+    state = start_state(case)
+    points = state[3]
+    files = {"discs.data": _data(case, state)}
+    L = [f"# Generated by crossdem (adapters/liggghts.py) for case '{case.name}'.",
+         "# Run: liggghts -in in.deck (or mpirun -np N liggghts -in in.deck). Model: paper-model.md (C1-C14).",
+         "# Native output: lig_*.csv, lig_*.dump, converted by crossdem's reader.", "",
+         "# 2D discs (C1): plane xy, periodic z, mass = pi r^2 density with density = rho t",
+         "atom_style granular", "atom_modify map array", "dimension 2", "boundary f f p", "newton off",
+         "communicate single vel yes", "units si", "processors * * 1", "read_data discs.data",
+         f"neighbor {_f(case.skin)} bin", "neigh_modify delay 0", f"timestep {_f(case.dt)}", "",
+         "# contact properties per type pair: 1-1 disc-disc, 1-2 disc-wall (C4: same Kn, Kt, beta), 2-2 unused"]
+
+    def pairs(name, a, b=None):
+        b = a if b is None else b
+        return f"fix m_{name} all property/global {name} peratomtypepair 2 {_f(a)} {_f(b)} {_f(b)} {_f(b)}"
+
+    L += ["# normal_spring (C8 total overlap" + (", C9 clipped: limitForce on)" if clip else
+                                                  ", tension allowed: limitForce off)"), pairs("kn", kn)]
+    if rot:
+        kt = e["tangential_spring"].params["kt"]
+        L += ["# tangential_spring: shear history, lever R - overlap/2 (pairs and walls)", pairs("kt", kt)]
+    else:
+        kt = 0.0
+        L += ["# no tangential_spring: kt 0 (hooke/stiffness needs the property)", pairs("kt", 0.0)]
+    if "dashpots" in e:
+        beta = e["dashpots"].params["beta"]
+        L += ["# dashpots (Rayleigh): gamman_abs = beta Kn, gammat_abs = beta Kt (sticking contacts only)",
+              pairs("gamman_abs", beta * kn), pairs("gammat_abs", beta * kt)]
+    else:
+        L += ["# no dashpots: gamman_abs 0, gammat_abs 0", pairs("gamman_abs", 0.0), pairs("gammat_abs", 0.0)]
+    if "coulomb" in e:
+        c = e["coulomb"].params
+        L += [f"# coulomb: mu = tan(phi) = tan({_f(c['phi_deg'])} deg) between discs, tan(wall_phi) = "
+              f"tan({_f(c['wall_phi_deg'])} deg) on walls",
+              pairs("coefficientFriction", math.tan(math.radians(c["phi_deg"])),
+                    math.tan(math.radians(c["wall_phi_deg"])))]
+    elif rot:
+        L += ["# no coulomb: no slip (a huge mu; Fn is never clipped to 0 in this case)",
+              pairs("coefficientFriction", 1e30)]
+    else:
+        L += ["# no tangential force at all: mu 0", pairs("coefficientFriction", 0.0)]
+    model = "model hooke/stiffness tangential history"
+    opts = "absolute_damping on limitForce " + ("on" if clip else "off")
+    L += [f"pair_style gran {model} {opts}", "pair_coeff * *", ""]
+
+    names = [w.name for w in case.walls]
+    if nw:
+        L.append("# walls: axis-aligned lines as meshes spanning the box, in strips; force [1..3], point [7..9]")
+        for k, w in enumerate(case.walls):
+            files[f"wall_{k}_{w.name}.stl"] = _stl(w, points[k], box, dmax)
+            if kinds[k] == "servo":
+                L += _servo_definition(case, k, w)
+            else:
+                L.append(f"fix w{k} all mesh/surface/stress file wall_{k}_{w.name}.stl type 2 reference_point "
+                         f"{_f(points[k][0])} {_f(points[k][1])} 0.0"
+                         + ("   # one step back: it moves in the first step" if points[k] is not None
+                            and tuple(points[k]) != tuple(w.point) else ""))
+        L.append(f"fix walls all wall/gran {model} mesh n_meshes {nw} meshes "
+                 + " ".join(f"w{k}" for k in range(nw)) + f" {opts}")
+        moved = [k for k in range(nw) if kinds[k] == "moved"]
+        if moved:
+            L.append("# prescribed wall velocities: one index-style list per wall, advanced by `next` at each stage")
+            L.append("# (a redefined variable would move in LIGGGHTS' variable table under move/mesh); the first")
+            L.append("# value, for the first step (to t = 0), is the wall's own motion, as the reference's F(0)")
+            for k in moved:
+                w = case.walls[k]
+                seq = [w.motion] + [st.walls[w.name] for st in case.stages]
+                seq.append(seq[-1])
+                for c, comp in (("x", 0), ("y", 1)):
+                    vals = " ".join(_f(m.velocity[comp] if m.kind == "velocity" else 0.0) for m in seq)
+                    L.append(f"variable w{k}v{c}l index {vals}")
+                    L.append(f"variable w{k}v{c} equal v_w{k}v{c}l")
+            L.append("variable zero equal 0.0")
+            for k in moved:
+                L.append(f"fix mv{k} all move/mesh mesh w{k} linear/variable v_w{k}vx v_w{k}vy v_zero")
+        L.append("")
+    if "gravity" in e:
+        L += ["# gravity (paper eq. 5): along -y", f"fix grav all gravity {_f(e['gravity'].params['g'])} vector "
+              "0.0 -1.0 0.0", ""]
+    L += ["# integration: velocity Verlet (whole-step v(n)); dashpots see v(n+1/2) at x(n+1), as C10",
+          "fix integr all nve/sphere", "fix e2d all enforce2d", ""]
+
+    # ------------------------------------------------------------------ outputs we ask for ourselves
+    L += ["# outputs: walls (point, force of the discs on the wall), energies, contacts.",
+          "# LIGGGHTS' step 1 is the case's step 0 (the run starts one step early, see discs.data)",
+          "variable stepnow equal step-1"]
+    for k, w in enumerate(case.walls):
+        L += [f"variable w{k}x equal f_w{k}[7]", f"variable w{k}y equal f_w{k}[8]",
+              f"variable w{k}fx equal f_w{k}[1]", f"variable w{k}fy equal f_w{k}[2]",
+              f"variable w{k}fn equal f_w{k}[1]*{_f(w.normal[0])}+f_w{k}[2]*{_f(w.normal[1])}"]
+    servo_walls = [k for k in range(nw) if kinds[k] == "servo"]
+    if servo_walls:
+        L.append("# servo walls: mean point of the last two steps (their velocity in the step, for the reader)")
+        L.append("fix wavg all ave/time 1 1 1 " + " ".join(f"f_w{k}[7] f_w{k}[8]" for k in servo_walls)
+                 + " ave window 2")
+        for a, k in enumerate(servo_walls):
+            L += [f"variable a{k}x equal f_wavg[{2 * a + 1}]", f"variable a{k}y equal f_wavg[{2 * a + 2}]"]
+    if case.specimen:
+        a, b = (names.index(x) for x in case.specimen["axial"])
+        na = case.walls[a].normal
+        L.append(f"variable H equal (v_w{b}x-v_w{a}x)*{_f(na[0])}+(v_w{b}y-v_w{a}y)*{_f(na[1])}")
+    L += ["compute prop all property/atom radius omegaz", "variable ekt atom 0.5*mass*(vx*vx+vy*vy)"]
+    L.append("variable ekr atom 0.25*mass*c_prop[1]*c_prop[1]*c_prop[2]*c_prop[2]" if rot else
+             "variable ekr atom 0.0   # no tangential spring: no rotation in the model")
+    L.append("compute cont all contact/atom")
+    if nw:
+        L.append("variable wc atom " + "+".join(
+            f"(c_prop[1]-((x-f_w{k}[7])*{_f(w.normal[0])}+(y-f_w{k}[8])*{_f(w.normal[1])})>0)"
+            for k, w in enumerate(case.walls)))
+    else:
+        L.append("variable wc atom 0.0")
+    L += ["compute red all reduce sum v_ekt v_ekr c_cont v_wc",
+          "variable ket equal c_red[1]", "variable ker equal c_red[2]",
+          "variable ncon equal c_red[3]/2+c_red[4]",
+          "# thermo at the end of every run also makes these computes current for the checks between runs",
+          "thermo_style custom step atoms c_red[1] c_red[2] c_red[3] c_red[4]",
+          "thermo_modify norm no lost error", f"thermo {max(case.series_every, 1000)}"]
+    se, sn = case.series_every, case.snapshot_every
+    wall_cols = [f"w{k}_{c}" for k in range(nw) for c in ("x", "y", "fx", "fy")]
+    row = ",".join(["${stepnow}"] + [f"${{w{k}{c}}}" for k in range(nw) for c in ("x", "y", "fx", "fy")]
+                   + ["${ncon}", "${ket}", "${ker}"])
+    title = ",".join(["step"] + wall_cols + ["n_contacts", "e_kin_trans", "e_kin_rot"])
+    series_cmd = f"print '{row}' append lig_series.csv screen no"
+    L.append(f'print "{title}" file lig_series.csv screen no')
+    if se == 1:
+        L.append(f'fix series all print 1 "{row}" append lig_series.csv screen no title none')
+    L += ["compute pp all pair/gran/local id history delta"]
+    if nw:
+        L.append("compute pw all wall/gran/local id history delta")
+    fmt7 = " ".join(["%.17g"] * 7)
+    snap_vals = ["${stepnow}", "${stagek}", "${snapcode}"]
+    snap_cols = ["step", "stage", "code"]
+    for k in range(nw):
+        snap_vals += [f"${{w{k}x}}", f"${{w{k}y}}"]
+        snap_cols += [f"w{k}_x", f"w{k}_y"]
+        if kinds[k] == "servo":
+            snap_vals += [f"${{a{k}x}}", f"${{a{k}y}}"]
+            snap_cols += [f"w{k}_ax", f"w{k}_ay"]
+    # snapshot commands (single quotes inside, so that an if can run them: include is not allowed there)
+    S = [f"print '{','.join(snap_vals)}' append lig_snapshots.csv screen no",
+         "write_dump all custom lig_particles.dump id type x y vx vy omegaz fx fy tqz radius mass modify append yes "
+         "format '%d %d " + " ".join(["%.17g"] * 10) + "'",
+         "write_dump all local lig_pairs.dump " + " ".join(f"c_pp[{i}]" for i in range(1, 8))
+         + f" modify append yes format '{fmt7}'"]
+    if nw:
+        S.append("write_dump all local lig_wallc.dump " + " ".join(f"c_pw[{i}]" for i in range(1, 8))
+                 + f" modify append yes format '{fmt7}'")
+    snapshot_if = " ".join(f'"{c}"' for c in S)
+    L += [f'print "{",".join(snap_cols)}" file lig_snapshots.csv screen no',
+          'print "stage,step,reason" file lig_stages.csv screen no', ""]
+
+    # ------------------------------------------------------------------ stages
+    L += ["# the first step, from x(-dt) to x(0): F(0) with v(-dt/2) and one shear increment, as the reference",
+          "variable stagek equal 0", "run 1 post no"]
+    if se != 1:
+        L.append(series_cmd)
+    L += ["variable snapcode equal 0"] + S + [""]
+    for k, st in enumerate(case.stages):
+        total = int(math.ceil(st.duration / case.dt - 1e-9))
+        L.append(f"# ---- stage {k} '{st.name}': at most {total} steps"
+                 + (f", until {dict(st.until)} (checked every {st.check_every} steps)" if st.until else ""))
+        L.append(f"variable stagek equal {k}")
+        moved = [i for i in range(nw) if kinds[i] == "moved"]
+        if moved:
+            L.append("next " + " ".join(f"w{i}vxl w{i}vyl" for i in moved))
+        L += _motion_commands(case, st.walls, kinds, first=(k == 0))
+        L.append("variable s0 equal ${stepnow}")
+        if case.specimen:
+            L.append("variable H0 equal ${H}")
+        L.append("variable dn equal v_stepnow-v_s0")
+        parts = ["toend"]
+        L.append(f"variable toend equal {total}-v_dn")
+        if st.until:
+            c = st.check_every
+            parts.append("tocheck")
+            L.append(f"variable tocheck equal {c}-(v_dn%{c})")
+            L.append(f"variable crit equal {_criteria(case, st, k)}")
+            L.append(f"variable checkok equal ((v_dn%{c})==0)&&v_crit")
+        if sn:
+            parts.append("tosnap")
+            L.append(f"variable tosnap equal {sn}-(v_stepnow%{sn})")
+            L.append(f"variable snapdue equal (v_stepnow%{sn})==0")
+        if se != 1:
+            parts.append("toseries")
+            L.append(f"variable toseries equal {se}-(v_stepnow%{se})")
+            L.append(f"variable seriesdue equal (v_stepnow%{se})==0")
+        if len(parts) == 1:
+            L += [f"run {total} pre no post no", "variable reason equal 0"]
+        else:
+            # the next stop is the nearest of them (min(a, b) = (a<b)*a+(a>=b)*b)
+            prev = f"v_{parts[0]}"
+            for i, q in enumerate(parts[1:]):
+                name = "chunk" if i == len(parts) - 2 else f"near{i}"
+                L.append(f"variable {name} equal ({prev}<v_{q})*{prev}+({prev}>=v_{q})*v_{q}")
+                prev = f"v_{name}"
+            L += [f"label loop_{k}", "run ${chunk} pre no post no"]
+            if se != 1:
+                L.append(f'if "${{seriesdue}} > 0" then "{series_cmd}"')
+            if sn:
+                L.append('if "${snapdue} > 0" then "variable snapcode equal 1" ' + snapshot_if)
+            if st.until:
+                L.append(f'if "${{checkok}} > 0" then "variable reason equal 1" "jump SELF end_{k}"')
+            L += [f'if "${{dn}} >= {total}" then "variable reason equal 0" "jump SELF end_{k}"',
+                  f"jump SELF loop_{k}", f"label end_{k}"]
+        if se != 1:
+            L += [f'if "${{seriesdue}} == 0" then "{series_cmd}"']
+        L += ["variable snapcode equal 2"] + S
+        L += [f'print "{k},${{stepnow}},${{reason}}" append lig_stages.csv screen no', ""]
+    L += ['print "${stepnow}" file lig_done.txt screen no', ""]
+    files["in.deck"] = "\n".join(L)
+    return files
+
+
+# ----------------------------------------------------------------------------- reader
+def _blocks(path: Path):
+    """Frames of a LAMMPS text dump (custom or local): yields (step, column names, 2D float array)."""
+    with open(path) as fh:
+        lines = fh.read().split("\n")
+    i, n = 0, len(lines)
+    while i < n:
+        if not lines[i].startswith("ITEM: TIMESTEP"):
+            i += 1
+            continue
+        step = int(lines[i + 1])
+        count = int(lines[i + 3])
+        j = i + 4
+        while not lines[j].startswith("ITEM: ATOMS") and not lines[j].startswith("ITEM: ENTRIES"):
+            j += 1
+        cols = lines[j].split()[2:]
+        rows = lines[j + 1:j + 1 + count]
+        arr = np.array([r.split() for r in rows], dtype=float).reshape(count, len(cols))
+        yield step, cols, arr
+        i = j + 1 + count
+
+
+def _params(case):
+    e = case.effects
+    kn = e["normal_spring"].params["kn"]
+    kt = e["tangential_spring"].params["kt"] if "tangential_spring" in e else 0.0
+    beta = e["dashpots"].params["beta"] if "dashpots" in e else 0.0
+    if "coulomb" in e:
+        mu = math.tan(math.radians(e["coulomb"].params["phi_deg"]))
+        mu_w = math.tan(math.radians(e["coulomb"].params["wall_phi_deg"]))
+    else:
+        mu = mu_w = math.inf
+    return dict(kn=kn, kt=kt, cn=beta * kn, ct=beta * kt, mu=mu, mu_w=mu_w,
+                clip=e["normal_spring"].params["tension"] == "clip", rot="tangential_spring" in e,
+                wall_tang="tangential_spring" in e and ("coulomb" not in e or mu_w > 0))
+
+
+def _contact_force(P, delta, vn, vt, shear_t, shear_mag, mu, tangential):
+    """The force on j as LIGGGHTS applied it: fn along n, ft along t (arrays)."""
+    fn = P["kn"] * delta + P["cn"] * vn
+    if P["clip"]:
+        fn = np.maximum(fn, 0.0)
+    if not tangential:
+        return fn, np.zeros_like(fn)
+    ft_el = P["kt"] * shear_t
+    cap = mu * np.abs(fn)
+    slid = P["kt"] * shear_mag >= cap * (1.0 - SLIP_TOL)
+    ft = np.where(slid, ft_el, ft_el + P["ct"] * vt)
+    return fn, ft
+
+
+def read_liggghts(case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
+    """Convert LIGGGHTS' native output into the common result format (reference_dem.results)."""
+    import pandas as pd
+    from reference_dem.results import RunWriter
+    d = Path(engine_dir)
+    if not (d / "lig_done.txt").exists():
+        raise ResultError(f"{d}: LIGGGHTS ended without finishing its stages (no lig_done.txt)")
+    try:
+        ser = pd.read_csv(d / "lig_series.csv")
+        snaps = pd.read_csv(d / "lig_snapshots.csv")
+        stages = pd.read_csv(d / "lig_stages.csv")
+        pblocks = list(_blocks(d / "lig_particles.dump"))
+        cblocks = list(_blocks(d / "lig_pairs.dump"))
+        wblocks = list(_blocks(d / "lig_wallc.dump")) if case.walls else [None] * len(pblocks)
+    except (OSError, ValueError, IndexError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
+        raise ResultError(f"{d}: unreadable LIGGGHTS output: {e}") from None
+    if not (len(snaps) == len(pblocks) == len(cblocks) == len(wblocks)) or len(stages) != len(case.stages):
+        raise ResultError(f"{d}: LIGGGHTS output is inconsistent: {len(snaps)} snapshots listed, "
+                          f"{len(pblocks)}/{len(cblocks)} dumped, {len(stages)} of {len(case.stages)} stages")
+    nw = len(case.walls)
+    dt = case.dt
+    names = [w.name for w in case.walls]
+    stage_names = [st.name for st in case.stages]
+    ends = stages.step.to_numpy()
+    P = _params(case)
+    kinds = _wall_kinds(case)
+    case_text = (Path(out_dir) / "case.toml").read_text()
+    meta = dict(meta)
+    version = _log_version(d / "log.liggghts")
+    if version:
+        meta.setdefault("engine", {})["version"] = version
+    writer = RunWriter(out_dir, {k: v for k, v in meta.items() if k != "status"}, case_text, names)
+    nan = float("nan")
+
+    def stage_of(step: int) -> int:
+        return int(min(np.searchsorted(ends, step, side="left"), len(ends) - 1))
+
+    for _, r in ser.iterrows():
+        step = int(r.step)
+        row = [step, step * dt, stage_names[stage_of(step)]]
+        for k in range(nw):
+            row += [float(r[f"w{k}_x"]), float(r[f"w{k}_y"]), float(r[f"w{k}_fx"]), float(r[f"w{k}_fy"])]
+        writer.series(row + [int(round(r.n_contacts)), float(r.e_kin_trans), float(r.e_kin_rot), nan, nan]
+                      + [nan] * 6)
+    for s in range(len(snaps)):
+        srow = snaps.iloc[s]
+        step, ks, code = int(srow.step), int(srow.stage), int(srow.code)
+        label = ("initial", "periodic", f"end of {stage_names[ks]}")[code]
+        pstep, pcols, parr = pblocks[s]
+        if pstep - 1 != step:       # LIGGGHTS' step 1 is the case's step 0
+            raise ResultError(f"{d}: snapshot {s} is step {step} but the particle dump has step {pstep}")
+        pt = {c: parr[:, i] for i, c in enumerate(pcols)}
+        order = np.argsort(pt["id"])
+        pt = {c: v[order] for c, v in pt.items()}
+        ids = pt["id"].astype(int)
+        n = len(ids)
+        idx = np.full(int(ids.max()) + 1 if n else 1, -1)
+        idx[ids] = np.arange(n)
+        m, r = pt["mass"], pt["radius"]
+        inertia = 0.5 * m * r * r
+        # the step's force saw v(n-1/2) = v(n) - dt f(n) / 2m (f with gravity) and omega likewise
+        vh = np.column_stack([pt["vx"] - 0.5 * dt * pt["fx"] / m, pt["vy"] - 0.5 * dt * pt["fy"] / m])
+        wh = pt["omegaz"] - 0.5 * dt * pt["tqz"] / inertia
+        x = np.column_stack([pt["x"], pt["y"]])
+        particles = {"id": ids - 1, "x": pt["x"], "y": pt["y"], "r": r, "vx": pt["vx"], "vy": pt["vy"],
+                     "omega": pt["omegaz"], "theta": np.full(n, nan)}    # no rotation angle in LIGGGHTS
+        # ---- disc-disc contacts: c_pp = tag_i tag_j periodic shear(3) delta
+        _, _, carr = cblocks[s]
+        cons = {"i": [], "j": [], "nx": [], "ny": [], "fn": [], "ft": [], "overlap": []}
+        if len(carr):
+            carr = carr[carr[:, 6] > 0.0]
+            ti, tj = carr[:, 0].astype(int), carr[:, 1].astype(int)
+            swap = ti > tj
+            a = idx[np.where(swap, tj, ti)]
+            b = idx[np.where(swap, ti, tj)]
+            # LIGGGHTS' shear belongs to the pair as (i, j) = (tag_i, tag_j): force on j is +kt shear
+            sgn = np.where(swap, -1.0, 1.0)
+            key = a * (n + 1) + b
+            _, first = np.unique(key, return_index=True)       # MPI: a pair may be listed by two ranks
+            sel = np.sort(first)
+            a, b, sgn, carr = a[sel], b[sel], sgn[sel], carr[sel]
+            dvec = x[b] - x[a]
+            dist = np.hypot(dvec[:, 0], dvec[:, 1])
+            nx, ny = dvec[:, 0] / dist, dvec[:, 1] / dist
+            delta = carr[:, 6]
+            vr = vh[a] - vh[b]
+            vn = vr[:, 0] * nx + vr[:, 1] * ny
+            shear = carr[:, 3:5] * sgn[:, None]
+            shear_t = -shear[:, 0] * ny + shear[:, 1] * nx
+            shear_mag = np.sqrt(carr[:, 3] ** 2 + carr[:, 4] ** 2 + carr[:, 5] ** 2)
+            vt = -vr[:, 0] * ny + vr[:, 1] * nx
+            if P["rot"]:
+                vt = vt + wh[a] * (r[a] - 0.5 * delta) + wh[b] * (r[b] - 0.5 * delta)
+            fn, ft = _contact_force(P, delta, vn, vt, shear_t, shear_mag, P["mu"], P["rot"])
+            cons = {"i": a, "j": b, "nx": nx, "ny": ny, "fn": fn, "ft": ft, "overlap": delta}
+        # ---- disc-wall contacts: c_pw = mesh tri tag shear(3) delta
+        if nw and len(wblocks[s][2]):
+            warr = wblocks[s][2]
+            warr = warr[warr[:, 6] > 0.0]
+            mesh = warr[:, 0].astype(int)
+            disc = idx[warr[:, 2].astype(int)]
+            order = np.lexsort((-warr[:, 6], mesh, disc))     # one row per disc and wall (the deepest)
+            warr, mesh, disc = warr[order], mesh[order], disc[order]
+            keep = np.ones(len(warr), bool)
+            keep[1:] = (mesh[1:] != mesh[:-1]) | (disc[1:] != disc[:-1])
+            warr, mesh, disc = warr[keep], mesh[keep], disc[keep]
+            normals = np.array([w.normal for w in case.walls])
+            nx, ny = -normals[mesh, 0], -normals[mesh, 1]
+            vwall = _wall_velocities(case, kinds, srow, ks, code, dt)
+            delta = warr[:, 6]
+            vr = vh[disc] - vwall[mesh]
+            vn = vr[:, 0] * nx + vr[:, 1] * ny
+            vt = -vr[:, 0] * ny + vr[:, 1] * nx
+            if P["wall_tang"]:
+                vt = vt + wh[disc] * (r[disc] - 0.5 * delta)
+            # the wall is body j: the force on it is +kt shear (LIGGGHTS' shear is the particle's)
+            shear_t = -warr[:, 3] * ny + warr[:, 4] * nx
+            shear_mag = np.sqrt(warr[:, 3] ** 2 + warr[:, 4] ** 2 + warr[:, 5] ** 2)
+            fn, ft = _contact_force(P, delta, vn, vt, shear_t, shear_mag, P["mu_w"], P["wall_tang"])
+            order = np.lexsort((mesh, disc))
+            for key, val in (("i", disc), ("j", -(mesh + 1)), ("nx", nx), ("ny", ny), ("fn", fn), ("ft", ft),
+                             ("overlap", delta)):
+                cons[key] = np.concatenate([np.asarray(cons[key], dtype=float), val[order]])
+        cons = {k: np.asarray(v) for k, v in cons.items()}
+        cons["i"] = cons["i"].astype(int)
+        cons["j"] = cons["j"].astype(int)
+        writer.snapshot(step, step * dt, stage_names[ks], label, particles, cons)
+    run = meta.get("engine_run", {})
+    steps = int(ser.step.iloc[-1])
+    starts = [0] + list(ends[:-1])
+    reasons = []
+    for k, st in enumerate(case.stages):
+        why = int(stages.reason.iloc[k])
+        reasons.append({"name": st.name, "steps": int(ends[k] - starts[k]), "t_end": float(ends[k] * dt),
+                        "reason": ("criteria met: " + ", ".join(f"{c} {v}" for c, v in st.until.items()))
+                        if why == 1 else "duration", "wall_time_s": nan})
+    wall = run.get("wall_time_s", nan)
+    writer.finish("complete", steps=steps, t_end=steps * dt, wall_time_s=wall,
+                  step_time_us=1e6 * wall / max(steps, 1), stages=reasons,
+                  energy={"balance_error_J": nan, "balance_error_rel": nan,
+                          "note": "LIGGGHTS' run reports kinetic energies only"})
+    return writer.meta
+
+
+def _wall_velocities(case, kinds, srow, ks: int, code: int, dt: float) -> np.ndarray:
+    """Velocity of each wall in the step that ended at this snapshot (what its contacts' dashpots saw)."""
+    st = case.stages[ks]
+    v = np.zeros((len(case.walls), 2))
+    for k, w in enumerate(case.walls):
+        m = st.walls[w.name]
+        if kinds[k] == "servo":
+            # the window holds the points of steps n-1 and n: v = (p(n) - p(n-1)) / dt
+            v[k] = [2.0 * (srow[f"w{k}_x"] - srow[f"w{k}_ax"]) / dt, 2.0 * (srow[f"w{k}_y"] - srow[f"w{k}_ay"]) / dt]
+        elif code == 0:           # the first step (to t = 0) ran with the wall's own motion, as the reference's F(0)
+            v[k] = w.motion.velocity if w.motion.kind == "velocity" else (0.0, 0.0)
+        elif m.kind == "velocity":
+            v[k] = m.velocity
+    return v
+
+
+def _log_version(path: Path) -> str | None:
+    try:
+        with open(path, errors="replace") as fh:
+            for line in fh:
+                if line.startswith(VERSION_PREFIX):
+                    return line.strip()
+    except OSError:
+        return None
+    return None

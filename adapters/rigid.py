@@ -1,0 +1,653 @@
+"""pymunk (Chipmunk2D) adapter: the rigid-contact limit of a case, run in-process.
+
+(The module is ``rigid`` so that it does not shadow the ``pymunk`` package.)
+
+pymunk solves contacts with impulses (sequential impulses, warm-started, ``iterations`` passes a
+step): there is no Kn, Kt or dashpot, so a case runs in the limit Kn, Kt -> infinity of our model.
+It is an engine written by nobody in the DEM world, hence independent evidence on the quantities
+that do not depend on the contact stiffness.
+
+Mapping (see ARCHITECTURE.md for the case model):
+
+| case | pymunk |
+|---|---|
+| discs (C1) | ``Body(m, I)``, ``m = rho pi R^2 t``, ``I = m R^2 / 2``, one ``Circle`` each |
+| walls | one body per wall at its point, one ``Segment`` of radius 0 along it, 20 domain sizes long; walls never collide with walls |
+| fixed / velocity walls | ``KINEMATIC`` bodies with that velocity (prescribed platen motion) |
+| servo walls (C11) | ``servo = implicit`` (default): a ``DYNAMIC`` body of mass dt/G that does not rotate; before the solve its velocity is set to G F_target, and the solve takes off the contact impulse / (dt/G) = G abs(F.n): v = G (F_target - abs(F.n)) with the contact force of the same step (backward Euler of C11), clipped to v_max where the position moves. ``servo = explicit``: a kinematic body with v = G (F_target - abs(F(n).n)) from the force of step n, set before the step, as ours; ``target_scale`` with the spans at step n in both |
+| coulomb | pair friction ``tan(phi)`` disc-disc, ``tan(wall_phi)`` disc-wall: pymunk multiplies the shapes' values, so discs get ``sqrt(tan phi)`` and walls ``tan(wall_phi) / sqrt(tan phi)`` (``phi = 0`` with ``wall_phi > 0``: a pre-solve callback sets the disc-wall pair value) |
+| tangential_spring without coulomb | no slip (friction 1e12) |
+| no tangential_spring | friction 0: no tangential force, no rotation (as ours) |
+| gravity | ``Space.gravity = (0, -g)`` only if listed; ``Space.damping = 1`` (none) |
+| dashpots | dropped: impacts are plastic (elasticity 0); engine option ``restitution = e`` gives every shape the elasticity sqrt(e) (pair value e) |
+| contact forces | the arbiters' impulses of the step / dt (``total_impulse`` via ``pymunk.batch``), on j along n from i to j and t = n + 90 deg; overlap = minus pymunk's contact-point distance |
+| wall forces in series.csv | the mean impulse rate over the steps since the previous row (``series_force = mean``, default), since the force of one step of a rigid hyperstatic packing is not unique; ``series_force = step``: that step's |
+| time step | the case's dt; 100 solver iterations (``iterations``) |
+
+Why the servo is implicit. With rigid contacts the force a wall meets is the impulse that stops the
+packing in one step, F ~ M v / dt, so the explicit law has the loop gain G M / dt (about 20 for the
+biaxial case): the walls oscillate and the forces run to 1e3 N. The implicit form has the same
+steady state, v = G (F_target - abs(F.n)), and is stable for any stiffness.
+
+Iterations. From the biaxial initial state, wall forces averaged over 300 steps agree within 0.8 N
+(of 20 to 37 N) for 30 to 3000 iterations and do not converge further: the force distribution of a
+hyperstatic rigid packing is indeterminate, and step-to-step forces scatter by about 3 N at any
+iteration count. 100 iterations cost 150 us a step for 46 discs (a biaxial branch: about 6 s).
+
+Time stepping. ``Space.step`` moves the bodies with the velocity they carry, detects contacts at the
+new positions and solves for the impulses there: from (x(n), v(n-1/2)) it gives x(n+1), the
+impulse of step n+1 and v(n+3/2), the order of our leapfrog (C10) with F(n+1) = impulse/dt (free
+flight is leapfrog-exact). Whole-step velocities (``particles.csv``, kinetic energy) are the means of
+the velocities before and after a step. The start: the case's v(0) is taken as whole-step; one step
+from x(0) - dt v(-1/2) to x(0) with v(-1/2) = v(0) + g dt/2 and the first stage's wall motions (kinematic
+walls held) gives F(0) (the impulses at x(0)) and v(1/2); positions are then reset to x(0) exactly.
+
+Overlaps. A state prepared by the reference (``initial_state.json``) carries the overlaps of its
+springs (biaxial46 at the paper's Kn: 1.7 % of the diameter on average, up to 19 % of R6). By
+default (``overlaps = frozen``) pymunk's position correction is off (``collision_bias = 1``): contacts
+are rigid at the separation they have, and new contacts penetrate by at most one step's approach. A
+contact that opens and closes again does so at zero overlap, so a run from a soft state dilates more
+than one from a stiff state (``crossdem stiffness`` runs pymunk from both). ``overlaps = relax`` turns
+the correction on (time constant ``relax_time_s``): the overlaps are pushed out by pseudo-velocities
+at the start, which inflates the specimen further; not the default. ``meta.json`` records the
+overlaps at the start and at the end (``initial_overlap``, ``final_overlap``).
+
+What it cannot represent (``NOT_REPRESENTED``), and the rule of ``check``:
+- refused: cohesion (``coulomb.cohesion``, ``wall_cohesion`` > 0), tension (``normal_spring.tension
+  = allow``): rigid contacts only push and slip at ``tan(phi) Fn``; these change the physics even in
+  the rigid limit;
+- dropped (the rigid limit): Kn, Kt, the normal form (total / incremental), the lever (R or
+  R - overlap/2: pymunk's lever is the centre-to-contact-point distance), the dashpots (beta);
+- a case without ``[specimen]`` is refused: its outputs (overlaps, contact durations, the
+  restitution of the spring-dashpot, a resting overlap m g / Kn) are stiffness-specific. A specimen
+  case (the biaxial test) runs as "the rigid limit", compared only on its peak stress ratio,
+  dilatancy rate and fabric (``RIGID_INDEPENDENT``, used by ``crossdem.compare``); strains to peak,
+  elastic volume change, coordination and force anisotropies depend on the stiffness (see
+  ``crossdem stiffness``). ``scope = "any"`` (Python API only, for the engine's own sanity tests)
+  lets a contact-level case run.
+Energies other than the kinetic ones are NaN (no springs, no dissipation account).
+"""
+from __future__ import annotations
+
+import math
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from reference_dem.errors import EngineFailedError, EngineMissingError, UnsupportedEffectError
+
+from .external import ExternalAdapter
+
+DEFAULT_ITERATIONS = 100
+NO_SLIP_FRICTION = 1.0e12
+DISC, WALL = 1, 2                      # collision types
+
+NOT_REPRESENTED = {
+    "normal_spring.kn": "dropped: contacts are rigid (no normal stiffness; overlaps are the solver's residual)",
+    "normal_spring.form": "dropped: no spring, so total and incremental are the same",
+    "normal_spring.tension = allow": "refused: a rigid contact only pushes",
+    "tangential_spring.kt": "dropped: sticking contacts are rigid (no elastic tangential displacement)",
+    "tangential_spring.lever": "dropped: the lever is the centre-to-contact-point distance (R - overlap/2)",
+    "dashpots.beta": "dropped: plastic impacts (elasticity 0) unless the engine option restitution is given",
+    "coulomb.cohesion": "refused: Chipmunk's friction cap is mu Fn, without a cohesion term",
+    "coulomb.wall_cohesion": "refused: as coulomb.cohesion",
+}
+# the comparison quantities (crossdem.compare) that have a rigid limit
+RIGID_INDEPENDENT = ("peak_stress_ratio", "dilatancy_rate", "fabric_a_peak", "fabric_theta_peak_deg")
+
+
+def _pymunk():
+    try:
+        import pymunk
+        import pymunk.batch
+    except ImportError as e:
+        raise EngineMissingError(f"pymunk is not importable ({e}): install it with `pip install pymunk`") from None
+    return pymunk
+
+
+class InProcessProfile:
+    """What the CLI and the comparison ask an engine profile: which() and version()."""
+    executable = "pymunk"
+
+    def which(self) -> str:
+        pm = _pymunk()
+        return str(Path(pm.__file__).parent)
+
+    def version(self, *_) -> str:
+        pm = _pymunk()
+        return f"pymunk {pm.version} (Chipmunk2D {pm.chipmunk_version.split('-')[0]})"
+
+
+def frictions(case) -> tuple[float, float, float, float]:
+    """(disc shape friction, wall shape friction, pair disc-disc, pair disc-wall)."""
+    if not case.has("tangential_spring"):
+        return 0.0, 0.0, 0.0, 0.0
+    if not case.has("coulomb"):
+        f = math.sqrt(NO_SLIP_FRICTION)
+        return f, f, NO_SLIP_FRICTION, NO_SLIP_FRICTION
+    mu = math.tan(math.radians(case.param("coulomb", "phi_deg")))
+    mu_w = math.tan(math.radians(case.param("coulomb", "wall_phi_deg")))
+    if mu > 0.0:
+        fd = math.sqrt(mu)
+        return fd, mu_w / fd, mu, mu_w
+    return 0.0, 0.0, 0.0, mu_w             # mu_w > 0 here needs the pre-solve callback
+
+
+class RigidSim:
+    """One pymunk run of a case (no branches). State after ``k`` steps: x(k), v(k+1/2) in the bodies,
+    the impulses of step k in the arbiters, ``self.wforce`` = F_w(k)."""
+
+    def __init__(self, case, iterations: int = DEFAULT_ITERATIONS, restitution: float = 0.0,
+                 overlaps: str = "frozen", relax_time_s: float = 0.01, servo: str = "implicit",
+                 series_force: str = "mean"):
+        pm = _pymunk()
+        self.pm, self.case = pm, case
+        self.dt = case.dt
+        self.servo_mode = servo
+        p = case.particles
+        self.n, self.nw = p.n, len(case.walls)
+        self.mass, self.inertia = case.mass(), case.inertia()
+        self.rad = np.array(p.r, dtype=float)
+        self.g = case.param("gravity", "g") if case.has("gravity") else 0.0
+        sp = pm.Space()
+        sp.iterations = int(iterations)
+        sp.gravity = (0.0, -self.g)
+        sp.damping = 1.0
+        if overlaps == "frozen":
+            sp.collision_bias = 1.0              # no position correction: contacts rigid where they are
+            sp.collision_slop = 0.0
+        else:
+            sp.collision_bias = math.exp(-1.0 / relax_time_s)
+            sp.collision_slop = 1.0e-6 * float(self.rad.min())
+        self.space = sp
+        fd, fw, self.mu, self.mu_w = frictions(case)
+        e_shape = math.sqrt(restitution)
+        self.bodies = []
+        for k in range(self.n):
+            b = pm.Body(float(self.mass[k]), float(self.inertia[k]))
+            b.position = (float(p.x[k]), float(p.y[k]))
+            s = pm.Circle(b, float(p.r[k]))
+            s.friction, s.elasticity, s.collision_type = fd, e_shape, DISC
+            s.filter = pm.ShapeFilter(categories=0b01, mask=0b11)
+            sp.add(b, s)
+            self.bodies.append(b)
+        xs = np.concatenate([p.x, [w.point[0] for w in case.walls]])
+        ys = np.concatenate([p.y, [w.point[1] for w in case.walls]])
+        half = 10.0 * (float(np.ptp(xs) + np.ptp(ys)) + 4.0 * float(self.rad.max()))
+        self.walls = []
+        self.wnormal = np.array([w.normal for w in case.walls], dtype=float).reshape(self.nw, 2)
+        for k, w in enumerate(case.walls):
+            b = pm.Body(body_type=pm.Body.KINEMATIC)
+            b.position = tuple(w.point)
+            tx, ty = -w.normal[1], w.normal[0]
+            s = pm.Segment(b, (-half * tx, -half * ty), (half * tx, half * ty), 0.0)
+            s.friction, s.elasticity, s.collision_type = fw, e_shape, WALL
+            s.filter = pm.ShapeFilter(categories=0b10, mask=0b01)      # walls never touch walls
+            sp.add(b, s)
+            self.walls.append(b)
+        if self.mu == 0.0 and self.mu_w > 0.0:
+            mu_w = self.mu_w
+
+            def _wall_friction(arbiter, space, data):
+                arbiter.friction = mu_w
+            sp.on_collision(DISC, WALL, pre_solve=_wall_friction)
+        ids = np.array([b.id for b in self.bodies + self.walls], dtype=np.uint64)
+        self._order = np.argsort(ids)
+        self._ids_sorted = ids[self._order]
+        # our index of a body: discs 0..n-1, walls -1..-nw (the contacts.csv convention j = -k-1)
+        self._index = np.concatenate([np.arange(self.n), -np.arange(1, self.nw + 1)])[self._order]
+        self._abuf, self._bbuf = pm.batch.Buffer(), pm.batch.Buffer()
+        F = pm.batch.ArbiterFields
+        self._aflags = F.BODY_A_ID | F.BODY_B_ID | F.TOTAL_IMPULSE | F.CONTACT_COUNT | F.DISTANCE_1
+        lay = pm.batch.get_arbiter_layout(self._aflags)
+        self._alay = lay
+        self._ai = lay.int_stride
+        self._af = lay.float_stride
+        B = pm.batch.BodyFields
+        self._bflags = B.BODY_ID | B.ANGLE | B.POSITION | B.VELOCITY | B.ANGULAR_VELOCITY
+        self.step = 0
+        self.t = 0.0
+        self.stage_name = ""
+        self.wforce = np.zeros((self.nw, 2))
+        self.motions = {w.name: w.motion for w in case.walls}
+        self.stage_h0 = None
+        self._arb = None
+        self._wsum, self._wcount = np.zeros((self.nw, 2)), 0
+        self.series_force = series_force
+        self._start()
+
+    # -------------------------------------------------------------- low level
+    def _read_arbiters(self):
+        """(a, b, impulse on a (m, 2), overlap) of the arbiters of the last step, a, b our indices."""
+        buf = self._abuf
+        buf.clear()
+        self.pm.batch.get_space_arbiters(self.space, self._aflags, buf)
+        ints = np.frombuffer(buf.int_buf(), dtype=np.uintp).reshape(-1, self._ai)
+        fl = np.frombuffer(buf.float_buf(), dtype=np.float64).reshape(-1, self._af)
+        L = self._alay
+        F = self.pm.batch.ArbiterFields
+        keep = ints[:, L[F.CONTACT_COUNT][0]] > 0
+        ints, fl = ints[keep], fl[keep]
+        a = self._index[np.searchsorted(self._ids_sorted, ints[:, L[F.BODY_A_ID][0]].astype(np.uint64))]
+        b = self._index[np.searchsorted(self._ids_sorted, ints[:, L[F.BODY_B_ID][0]].astype(np.uint64))]
+        o = L[F.TOTAL_IMPULSE][0]
+        imp = fl[:, o:o + 2].copy()
+        ov = -fl[:, L[F.DISTANCE_1][0]]
+        return a, b, imp, ov
+
+    def _bodies(self):
+        """(pos (n, 2), vel (n, 2), omega (n,), angle (n,)) of the discs, in our order."""
+        buf = self._bbuf
+        buf.clear()
+        self.pm.batch.get_space_bodies(self.space, self._bflags, buf)
+        ids = np.frombuffer(buf.int_buf(), dtype=np.uintp).astype(np.uint64)
+        fl = np.frombuffer(buf.float_buf(), dtype=np.float64).reshape(-1, 6).copy()   # angle, x, y, vx, vy, w
+        idx = self._index[np.searchsorted(self._ids_sorted, ids)]
+        disc = idx >= 0
+        out = np.empty((self.n, 6))
+        out[idx[disc]] = fl[disc]
+        return out[:, 1:3], out[:, 3:5], out[:, 5], out[:, 0]
+
+    def _after_step(self):
+        self._arb = self._read_arbiters()
+        a, b, imp, _ = self._arb
+        wf = np.zeros((self.nw, 2))
+        # the impulse is the one on body a; the force of the disc on a wall is minus the impulse on the disc
+        sel = a < 0
+        np.add.at(wf, -a[sel] - 1, imp[sel] / self.dt)
+        sel = b < 0
+        np.add.at(wf, -b[sel] - 1, -imp[sel] / self.dt)
+        self.wforce = wf
+        self._wsum += wf
+        self._wcount += 1
+
+    def _start(self):
+        """F(0) and v(1/2) from one step x(0) - dt v(-1/2) -> x(0) with the first stage's wall motions (kinematic
+        walls held, implicit servo walls pushing with their target); then every body back at x(0) exactly."""
+        p, dt = self.case.particles, self.dt
+        self.set_motions(self.case.stages[0].walls)
+        v_half = np.column_stack([p.vx, p.vy + 0.5 * dt * self.g])        # v(-1/2) = v(0) - a dt/2, a = -g
+        for k, b in enumerate(self.bodies):
+            b.velocity = (float(v_half[k, 0]), float(v_half[k, 1]))
+            b.angular_velocity = float(p.omega[k])
+            b.position = (float(p.x[k] - dt * v_half[k, 0]), float(p.y[k] - dt * v_half[k, 1]))
+            b.angle = -dt * float(p.omega[k])
+        moving = []
+        for k, w in enumerate(self.walls):
+            if w.body_type == self.pm.Body.KINEMATIC:
+                moving.append((w, tuple(w.velocity)))
+                w.velocity = (0.0, 0.0)
+        self.space.step(dt)
+        for w, v in moving:
+            w.velocity = v
+        for k, b in enumerate(self.bodies):
+            b.position = (float(p.x[k]), float(p.y[k]))
+            b.angle = 0.0
+        for w, wl in zip(self.walls, self.case.walls):
+            w.position = tuple(wl.point)
+        self._after_step()
+        pos, vel, w, ang = self._bodies()
+        self._v_whole = (np.column_stack([p.vx, p.vy]), np.array(p.omega, dtype=float))
+        self._pos, self._ang = pos, ang
+
+    def wall_points(self) -> np.ndarray:
+        return np.array([tuple(b.position) for b in self.walls], dtype=float).reshape(self.nw, 2)
+
+    def span(self, a: int, b: int, pts=None) -> float:
+        pts = self.wall_points() if pts is None else pts
+        return float((pts[b] - pts[a]) @ self.wnormal[a])
+
+    def set_motions(self, motions):
+        """Wall motions for a stage. Fixed and prescribed walls are kinematic bodies with that velocity. Servo
+        walls: 'implicit' (default) makes them dynamic bodies of mass dt/G, not rotating, with a velocity
+        function that sets v = G F_target (clipped) before the contact solve, so that the solve gives
+        v = G (F_target - |F.n|) with the contact force of the same step (backward Euler of the C11 law);
+        'explicit' keeps them kinematic with v = G (F_target - |F(n).n|) set before the step, as ours."""
+        pm = self.pm
+        self.motions = dict(motions)
+        names = [w.name for w in self.case.walls]
+        self._servo = []
+        for k, name in enumerate(names):
+            m = motions[name]
+            body = self.walls[k]
+            if m.kind == "servo" and self.servo_mode == "implicit":
+                if body.body_type != pm.Body.DYNAMIC:
+                    v = tuple(body.velocity)
+                    body.body_type = pm.Body.DYNAMIC
+                    body.velocity = v
+                body.mass = self.dt / m.gain
+                body.moment = float("inf")
+                body.velocity_func, body.position_func = self._servo_velocity_func(k, m)
+            elif body.body_type != pm.Body.KINEMATIC:
+                body.velocity_func = pm.Body.update_velocity
+                body.position_func = pm.Body.update_position
+                body.body_type = pm.Body.KINEMATIC
+            if m.kind == "fixed":
+                body.velocity = (0.0, 0.0)
+            elif m.kind == "velocity":
+                body.velocity = tuple(m.velocity)
+            else:
+                sc = tuple(names.index(x) for x in m.target_scale) if m.target_scale else None
+                self._servo.append((k, m, sc))
+        self._targets = self.servo_targets()
+
+    def _servo_velocity_func(self, k, m):
+        """Velocity (before the solve) and position (the clip to v_max) functions of an implicit servo wall."""
+        n = (float(self.wnormal[k, 0]), float(self.wnormal[k, 1]))
+        pos = len(self._servo)            # index of this wall in self._servo / self._targets
+        update_position = self.pm.Body.update_position
+
+        def velocity(body, gravity, damping, dt):
+            # backward Euler of v = G (F_t - F) with wall mass dt/G: before the solve v = G F_t; the contact
+            # impulse of this step then takes G |F.n| off it
+            v = m.gain * self._targets[pos]
+            body.velocity = (v * n[0], v * n[1])
+
+        def position(body, dt):
+            vx, vy = body.velocity
+            v = max(-m.v_max, min(m.v_max, vx * n[0] + vy * n[1]))
+            body.velocity = (v * n[0], v * n[1])
+            update_position(body, dt)
+        return velocity, position
+
+    def servo_targets(self, pts=None) -> list[float]:
+        out = []
+        for k, m, sc in self._servo:
+            t = m.target_force
+            if sc is not None:
+                t *= self.span(sc[0], sc[1], pts) / self.span(sc[2], sc[3], pts)
+            out.append(t)
+        return out
+
+    def advance(self):
+        """One step n -> n+1: servo targets (and, explicit, velocities from F_w(n), C11), then pymunk's step."""
+        if self._servo:
+            pts = self.wall_points()
+            self._targets[:] = self.servo_targets(pts)
+            if self.servo_mode == "explicit":
+                for (k, m, _), target in zip(self._servo, self._targets):
+                    n = self.wnormal[k]
+                    v = m.gain * (target - abs(float(self.wforce[k] @ n)))
+                    v = max(-m.v_max, min(m.v_max, v))
+                    self.walls[k].velocity = (v * n[0], v * n[1])
+        _, v_old, w_old, _ = self._bodies()
+        self.space.step(self.dt)
+        self.step += 1
+        self.t = self.step * self.dt
+        self._after_step()
+        pos, v_new, w_new, ang = self._bodies()
+        if not np.all(np.isfinite(pos)):
+            bad = int(np.nonzero(~np.isfinite(pos).all(axis=1))[0][0])
+            raise EngineFailedError(f"pymunk: non-finite position of disc {bad} at step {self.step} "
+                                    f"(t = {self.t:.6g} s)")
+        self._v_whole = (0.5 * (v_old + v_new), 0.5 * (w_old + w_new))
+        self._pos, self._ang = pos, ang
+
+    # -------------------------------------------------------------- observables
+    def kinetic(self) -> tuple[float, float]:
+        v, w = self._v_whole
+        return (float(0.5 * np.sum(self.mass * np.sum(v * v, axis=1))), float(0.5 * np.sum(self.inertia * w * w)))
+
+    def kinetic_energy(self) -> float:
+        return sum(self.kinetic())
+
+    def contacts_table(self) -> dict:
+        a, b, imp, ov = self._arb
+        pos = self._pos
+        # pairs: i < j, n from i to j along the centre line, force on j; walls: i the disc, j = -k-1,
+        # n = -(wall normal), force of the disc on the wall
+        i = np.where(a >= 0, a, b)
+        j = np.where(a >= 0, b, a)
+        f_on_a = imp / self.dt
+        f_j = np.where((a >= 0)[:, None], -f_on_a, f_on_a)        # force on j (pairs) / on the wall
+        pair = j >= 0
+        swap = pair & (i > j)
+        i, j = np.where(swap, j, i), np.where(swap, i, j)
+        f_j = np.where(swap[:, None], -f_j, f_j)
+        n = np.zeros((len(i), 2))
+        if pair.any():
+            d = pos[j[pair]] - pos[i[pair]]
+            n[pair] = d / np.hypot(d[:, 0], d[:, 1])[:, None]
+        if (~pair).any():
+            n[~pair] = -self.wnormal[-j[~pair] - 1]
+        fn = np.sum(f_j * n, axis=1)
+        ft = f_j[:, 1] * n[:, 0] - f_j[:, 0] * n[:, 1]              # t = (-ny, nx)
+        order = np.lexsort((j, i))
+        return {"i": i[order], "j": j[order], "nx": n[order, 0], "ny": n[order, 1], "fn": fn[order],
+                "ft": ft[order], "overlap": np.maximum(ov[order], 0.0)}
+
+    def particles_table(self) -> dict:
+        v, w = self._v_whole
+        return {"id": np.arange(self.n), "x": self._pos[:, 0], "y": self._pos[:, 1], "r": self.rad,
+                "vx": v[:, 0], "vy": v[:, 1], "omega": w, "theta": self._ang}
+
+    def series_row(self) -> list:
+        """A series row. Wall forces: with series_force = 'mean' (default) the mean over the steps since the
+        previous row (impulse / elapsed time), else the force of this step alone."""
+        et, er = self.kinetic()
+        row = [self.step, self.t, self.stage_name]
+        pts = self.wall_points()
+        wf = self._wsum / max(self._wcount, 1) if self.series_force == "mean" else self.wforce
+        self._wsum, self._wcount = np.zeros((self.nw, 2)), 0
+        for k in range(self.nw):
+            row += [pts[k, 0], pts[k, 1], wf[k, 0], wf[k, 1]]
+        nan = float("nan")
+        return row + [len(self._arb[0]), et, er] + [nan] * 8
+
+    def specimen_height(self) -> float:
+        names = [w.name for w in self.case.walls]
+        a, b = (names.index(x) for x in self.case.specimen["axial"])
+        return self.span(a, b)
+
+    def criteria_met(self, until) -> bool:
+        names = [w.name for w in self.case.walls]
+        for name, value in until.items():
+            if name == "kinetic_energy_below" and not self.kinetic_energy() < value:
+                return False
+            if name == "servo_force_within":
+                if not self._servo:
+                    return False
+                for (k, _, _), target in zip(self._servo, self.servo_targets()):
+                    if not abs(abs(float(self.wforce[k] @ self.wnormal[k])) - target) / target < value:
+                        return False
+            if name == "axial_strain_above" and not (self.stage_h0 - self.specimen_height()) / self.stage_h0 > value:
+                return False
+            if name == "wall_force_above":
+                for wname, f in value.items():
+                    k = names.index(wname)
+                    if not abs(float(self.wforce[k] @ self.wnormal[k])) > f:
+                        return False
+        return True
+
+    def state(self) -> dict:
+        from reference_dem.case import STATE_FORMAT
+        v, w = self._v_whole
+        pts = self.wall_points()
+        return {"format": STATE_FORMAT, "case": self.case.name, "stage": self.stage_name, "step": self.step,
+                "t": self.t, "engine": "pymunk",
+                "particles": {"x": self._pos[:, 0].tolist(), "y": self._pos[:, 1].tolist(), "r": self.rad.tolist(),
+                              "vx": v[:, 0].tolist(), "vy": v[:, 1].tolist(), "omega": w.tolist()},
+                "walls": [{"name": wl.name, "point": pts[k].tolist(), "normal": list(wl.normal)}
+                          for k, wl in enumerate(self.case.walls)]}
+
+    def write_snapshot(self, writer, label: str) -> int:
+        return writer.snapshot(self.step, self.t, self.stage_name, label, self.particles_table(),
+                               self.contacts_table())
+
+    def run_stage(self, stage, writer=None, progress=None) -> dict:
+        """As the reference's stage loop: series every series_every steps, periodic snapshots, criteria every
+        check_every steps of the stage, a series row and a snapshot at the stage's end."""
+        c = self.case
+        self.stage_name = stage.name
+        self.set_motions(stage.walls)
+        self.stage_h0 = self.specimen_height() if c.specimen else None
+        t0 = time.perf_counter()
+        first = self.step
+        total = int(math.ceil(stage.duration / c.dt - 1e-9))
+        reason = "duration"
+        done = 0
+        while done < total:
+            self.advance()
+            done += 1
+            if writer is not None and self.step % c.series_every == 0:
+                writer.series(self.series_row())
+            if writer is not None and c.snapshot_every and self.step % c.snapshot_every == 0:
+                self.write_snapshot(writer, "periodic")
+            if progress is not None and (done % 500 == 0 or done == total):
+                progress(self, stage, done, total)
+            if stage.until and done % stage.check_every == 0 and self.criteria_met(stage.until):
+                reason = "criteria met: " + ", ".join(f"{k} {v}" for k, v in stage.until.items())
+                break
+        if writer is not None:
+            if self.step % c.series_every != 0:
+                writer.series(self.series_row())
+            self.write_snapshot(writer, f"end of {stage.name}")
+            if stage.save_state:
+                writer.state(f"state_{stage.name}.json", self.state())
+        if progress is not None and hasattr(progress, "stage_done"):
+            progress.stage_done(self, stage, reason)
+        return {"name": stage.name, "steps": self.step - first, "t_end": self.t, "reason": reason,
+                "wall_time_s": time.perf_counter() - t0}
+
+
+def _overlap_stats(ov, case) -> dict:
+    r_min = float(case.particles.r.min())
+    return {"max_over_r": float(np.max(ov) / r_min) if len(ov) else 0.0,
+            "mean_m": float(np.mean(ov)) if len(ov) else 0.0, "r_min": r_min}
+
+
+class PymunkAdapter(ExternalAdapter):
+    """The rigid-contact limit. Runs in-process (no subprocess); branches start, as for every external
+    engine, from the state the reference prepared (``ExternalAdapter.run``)."""
+    name = "pymunk"
+    supported_effects = frozenset({"gravity", "normal_spring", "tangential_spring", "dashpots", "coulomb"})
+    rigid_limit = True
+    not_represented = NOT_REPRESENTED
+    rigid_independent = RIGID_INDEPENDENT
+
+    def check(self, case, scope: str = "specimen") -> None:
+        super().check(case)
+        if scope not in ("specimen", "any"):
+            from reference_dem.errors import CaseError
+            raise CaseError("pymunk scope", scope, "'specimen' or 'any'")
+        if case.param("normal_spring", "tension") != "clip":
+            raise UnsupportedEffectError(self.name, "normal_spring.tension = allow", NOT_REPRESENTED[
+                "normal_spring.tension = allow"])
+        if case.has("coulomb"):
+            for k in ("cohesion", "wall_cohesion"):
+                if case.param("coulomb", k) > 0:
+                    raise UnsupportedEffectError(self.name, f"coulomb.{k} > 0", NOT_REPRESENTED[f"coulomb.{k}"])
+        if scope == "specimen" and case.specimen is None:
+            raise UnsupportedEffectError(
+                self.name, "a case without [specimen]",
+                "pymunk is the rigid-contact limit (no Kn, Kt, dashpots); the outputs of a case without a specimen "
+                "(overlaps, contact durations, the restitution of the spring-dashpot, a resting overlap m g / Kn) "
+                "are stiffness-specific. Specimen cases run as the rigid limit; compare them on "
+                + ", ".join(RIGID_INDEPENDENT))
+
+    def profile(self, **_) -> InProcessProfile:
+        return InProcessProfile()
+
+    @staticmethod
+    def _options(iterations=DEFAULT_ITERATIONS, restitution=0.0, overlaps="frozen", relax_time_s=0.01,
+                 servo="implicit", series_force="mean", **_):
+        from reference_dem.errors import CaseError
+        try:
+            iterations = int(iterations)
+            restitution = float(restitution)
+            relax_time_s = float(relax_time_s)
+        except (TypeError, ValueError):
+            raise CaseError("--engine-opt", {"iterations": iterations, "restitution": restitution},
+                            "an integer iterations, a number restitution") from None
+        if iterations < 1:
+            raise CaseError("--engine-opt iterations", iterations, "an integer >= 1")
+        if not 0.0 <= restitution <= 1.0:
+            raise CaseError("--engine-opt restitution", restitution, "a number in [0, 1]")
+        if overlaps not in ("frozen", "relax"):
+            raise CaseError("--engine-opt overlaps", overlaps, "'frozen' or 'relax'")
+        if not relax_time_s > 0:
+            raise CaseError("--engine-opt relax_time_s", relax_time_s, "a positive time in s")
+        if servo not in ("implicit", "explicit"):
+            raise CaseError("--engine-opt servo", servo, "'implicit' or 'explicit'")
+        if series_force not in ("mean", "step"):
+            raise CaseError("--engine-opt series_force", series_force, "'mean' or 'step'")
+        return {"iterations": iterations, "restitution": restitution, "overlaps": overlaps,
+                "relax_time_s": relax_time_s, "servo": servo, "series_force": series_force}
+
+    def run(self, case, out_dir, force_dt: bool = False, progress=None, command=None, case_text=None,
+            scope: str = "specimen", **options) -> dict:
+        self.check(case, scope)
+        self._options(**options)
+        if not case.branches:
+            return {case.name: self.run_one(case, out_dir, command, case_text, scope=scope, **options)}
+        return super().run(case, out_dir, force_dt=force_dt, progress=progress, command=command,
+                           case_text=case_text, **options)
+
+    def run_one(self, case, out_dir, command=None, case_text=None, scope: str = "specimen", progress=None,
+                **options) -> dict:
+        from reference_dem.case import dump_toml
+        from reference_dem.results import RunWriter
+        from reference_dem.timestep import critical_step
+        self.check(case, scope)
+        opts = self._options(**options)
+        prof = self.profile()
+        prof.which()
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        if (out / "engine").exists():
+            shutil.rmtree(out / "engine")
+        t_start = time.perf_counter()
+        e = case.effects
+        dropped = {k: dict(v.params) for k, v in e.items() if k in ("normal_spring", "tangential_spring", "dashpots")}
+        fd, fw, mu, mu_w = frictions(case)
+        meta = {"case_name": case.name, "case_file": case.source, "case": case.raw,
+                "engine": {"name": self.name, "version": prof.version(), "executable": "in-process",
+                           "python": sys.version.split()[0], **opts,
+                           "pair_friction": {"disc-disc": mu, "disc-wall": mu_w},
+                           "shape_friction": {"disc": fd, "wall": fw},
+                           "rigid_limit": {"dropped": dropped, "not_represented": NOT_REPRESENTED,
+                                           "compare_only": list(RIGID_INDEPENDENT)}},
+                "command": command if command is not None else sys.argv, "dt": case.dt,
+                "dt_crit": critical_step(case)[0], "n_particles": case.particles.n, "thickness": case.thickness,
+                "density": case.density,
+                "walls": [{"name": w.name, "point": w.point, "normal": w.normal} for w in case.walls],
+                "effects": {k: dict(v.params) for k, v in e.items()}, "velocity_convention": "whole-step",
+                "specimen": dict(case.specimen) if case.specimen else None,
+                "solid_area": float(np.sum(np.pi * case.particles.r ** 2))}
+        writer = RunWriter(out, meta, case_text if case_text is not None else dump_toml(case.raw),
+                           [w.name for w in case.walls])
+        reports = []
+        sim = None
+        try:
+            sim = RigidSim(case, **opts)
+            ov0 = sim.contacts_table()["overlap"]
+            writer.meta["initial_overlap"] = _overlap_stats(ov0, case)
+            sim.stage_name = case.stages[0].name
+            writer.series(sim.series_row())
+            sim.write_snapshot(writer, "initial")
+            for stage in case.stages:
+                reports.append(sim.run_stage(stage, writer, progress))
+        except KeyboardInterrupt:
+            writer.finish("interrupted", steps=sim.step if sim else 0, error="interrupted by the user",
+                          wall_time_s=time.perf_counter() - t_start)
+            raise
+        except (EngineFailedError, ValueError, ArithmeticError) as err:
+            writer.finish("failed", steps=sim.step if sim else 0, error=str(err),
+                          wall_time_s=time.perf_counter() - t_start)
+            raise EngineFailedError(str(err)) from err
+        wall = time.perf_counter() - t_start
+        nan = float("nan")
+        ov = sim.contacts_table()["overlap"]
+        writer.finish("complete", steps=sim.step, t_end=sim.t, wall_time_s=wall,
+                      step_time_us=1e6 * sum(r["wall_time_s"] for r in reports) / max(sim.step, 1),
+                      stages=reports, plan=[f"pymunk rigid contacts, {opts['iterations']} iterations",
+                                            f"friction disc-disc {mu:.6g}, disc-wall {mu_w:.6g}",
+                                            f"elasticity {opts['restitution']:g}, overlaps {opts['overlaps']}"]
+                      + (["gravity"] if case.has("gravity") else []),
+                      energy={"balance_error_J": nan, "balance_error_rel": nan,
+                              "note": "rigid contacts: kinetic energies only"},
+                      final_overlap=_overlap_stats(ov, case))
+        return writer.meta
