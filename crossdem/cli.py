@@ -40,6 +40,10 @@ class Progress:
                           f"t = {sim.t:.4f} s  KE = {ke:.3e} J  {now - self.t0:7.1f} s elapsed ")
         self.stream.flush()
 
+    def warn(self, msg):
+        self.stream.write(f"\ncrossdem: warning: {msg}\n")
+        self.stream.flush()
+
     def stage_done(self, sim, stage, reason):
         if not self.quiet:
             self.stream.write(f"\n[{stage.name}] ended at t = {sim.t:.4f} s after {reason}\n")

@@ -73,6 +73,7 @@ class Stage:
     check_every: int
     walls: Mapping[str, WallMotion]        # wall motions in force during this stage
     save_state: bool = False               # write the state at the stage's end as a packing file
+    on_timeout: str = "warn"               # 'until' not met at the duration: 'warn' (recorded) or 'fail' the run
 
 
 @dataclass(frozen=True)
@@ -422,6 +423,7 @@ def _stages(items, walls, dt) -> tuple[Stage, ...]:
                             "a positive duration in s (the stage's limit even when 'until' criteria are given)")
         check_every = t.integer("check_every", 100, lo=1)
         save_state = t.boolean("save_state", False)
+        on_timeout = t.string("on_timeout", "warn", ("warn", "fail"))
         if t.has("walls"):
             wt = t.table("walls")
             for wname in list(wt.data):
@@ -434,7 +436,7 @@ def _stages(items, walls, dt) -> tuple[Stage, ...]:
             wt.done()
         t.done()
         out.append(Stage(name, duration, MappingProxyType(until), check_every, MappingProxyType(dict(current)),
-                         save_state))
+                         save_state, on_timeout))
     return tuple(out)
 
 
@@ -518,6 +520,11 @@ def case_from_dict(data: dict, source: str = "", validate_branches: bool = True)
     snapshot_every = ot.integer("snapshot_every", 0, lo=0)
     ot.done()
     stages = _stages(top.raw("stages"), walls, dt)
+    if particles.generator is not None and "packing" in particles.generator and \
+            effects["normal_spring"].params["form"] == "incremental":
+        raise CaseError("effects.normal_spring.form", "incremental",
+                        "'total' for a case that starts from a saved state: a state carries no normal-force "
+                        "history, so the incremental spring would start at zero force on the existing overlaps")
     specimen = None
     if top.has("specimen"):
         sp = top.table("specimen")

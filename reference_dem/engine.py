@@ -64,6 +64,7 @@ class StageReport:
     t_end: float
     reason: str              # 'duration' or the criteria that ended it
     wall_time_s: float
+    criteria_met: bool = True  # False: the stage had 'until' criteria and ended on its duration instead
 
 
 class Simulation:
@@ -409,6 +410,14 @@ class Simulation:
             if stage.until and done % stage.check_every == 0 and self.criteria_met(stage.until):
                 reason = "criteria met: " + ", ".join(f"{k} {v}" for k, v in stage.until.items())
                 break
+        if stage.until and reason == "duration":
+            msg = (f"stage '{stage.name}' reached its duration {stage.duration:g} s without meeting "
+                   + ", ".join(f"{k} {v}" for k, v in stage.until.items()))
+            if stage.on_timeout == "fail":
+                raise EngineFailedError(msg)
+            reason = "duration, criteria NOT met: " + ", ".join(stage.until)
+            if progress is not None and hasattr(progress, "warn"):
+                progress.warn(msg)
         if writer is not None:
             if self.step % c.series_every != 0:
                 writer.series(self.series_row())
@@ -417,7 +426,8 @@ class Simulation:
                 writer.state(f"state_{stage.name}.json", self.state())
         if progress is not None:
             progress.stage_done(self, stage, reason)
-        return StageReport(stage.name, self.step - first, self.t, reason, time.perf_counter() - t0)
+        return StageReport(stage.name, self.step - first, self.t, reason, time.perf_counter() - t0,
+                           not (stage.until and reason.startswith("duration")))
 
     def write_snapshot(self, writer, label: str) -> int:
         return writer.snapshot(self.step, self.t, self.stage_name, label, self.particles_table(),
