@@ -6,8 +6,13 @@ z = beta w / 2 (from the characteristic polynomial of the scheme; z = 0 gives 2/
 ``dt < 2 sqrt(M/Kn)`` with M the effective mass). Modes checked, each for the lightest bodies:
 disc-disc normal (m_e = m1 m2/(m1 + m2)), disc-wall normal (m_e = m), and, when a tangential
 spring is listed, the tangential modes with rotation (m_e = m_pair/3 for discs, I = m R^2/2).
-This is a single-contact estimate: a disc held by several contacts has a higher frequency, so
-it is an upper bound on the safe step, not a guarantee.
+A disc held by several contacts vibrates faster than one pair. For a scene that can pack (three
+discs or more, or a disc with two walls or more) every stiffness is multiplied by the packing
+factor PACKING = 3: the highest mode of a triangular (close-packed) lattice of equal discs with
+normal springs k has w^2 = 6 k/m, three times the 2 k/m of a single pair (at the M point of the
+Brillouin zone four of the six neighbours move in antiphase). Measured on the 46-disc biaxial
+test (crossdem sweep, tests/test_stability.py) the true limit is about 0.6 of the single-contact
+estimate, i.e. 1/sqrt(3). A packing with more than six contacts on a disc can still be faster.
 """
 from __future__ import annotations
 
@@ -24,9 +29,14 @@ def _damped(k: float, m_e: float, beta: float) -> float:
     return 2.0 / w * (math.sqrt(1.0 + z * z) - z)
 
 
+PACKING = 3.0
+
+
 def critical_step(case) -> tuple[float, str]:
     """(dt_crit, which mode sets it)."""
     m = np.sort(case.mass())
+    packs = case.particles.n >= 3 or len(case.walls) >= 2
+    c = PACKING if packs else 1.0
     kn = case.param("normal_spring", "kn")
     beta = case.param("dashpots", "beta") if case.has("dashpots") else 0.0
     modes = []
@@ -43,8 +53,9 @@ def critical_step(case) -> tuple[float, str]:
             modes.append(("disc-wall tangential", kt, m[0] / 3.0))
     if not modes:
         return math.inf, "no contact possible"
-    best = min(((_damped(k, me, beta), name) for name, k, me in modes), key=lambda t: t[0])
-    return best[0], f"{best[1]} mode of the lightest bodies, beta = {beta:g} s"
+    best = min(((_damped(c * k, me, beta), name) for name, k, me in modes), key=lambda t: t[0])
+    where = f", x{c:g} stiffness for a packing" if packs else ""
+    return best[0], f"{best[1]} mode of the lightest bodies{where}, beta = {beta:g} s"
 
 
 def check_time_step(case, force: bool = False) -> float:
