@@ -128,22 +128,31 @@ class ExternalAdapter(Adapter):
 
     # -------------------------------------------------------------- a case (with branches)
     def run(self, case, out_dir, force_dt: bool = False, progress=None, command=None, case_text=None,
-            **options) -> dict:
-        from reference_dem.case import branch_case, dump_toml, read_state
+            protocol: str = "reference", **options) -> dict:
+        """``protocol = 'reference'`` (default): the preparation stages run on the reference and every branch
+        on this engine from the shared saved state; ``'engine'``: the preparation runs on this engine too."""
+        from reference_dem.case import CaseError, branch_case, case_from_dict, dump_toml, read_state
         from reference_dem.engine import run_case
         self.check(case)
         out = Path(out_dir)
         if not case.branches:
             return {case.name: self.run_one(case, out, command, case_text, **options)}
         metas = {}
-        if self.prepare_with_reference:
-            metas["prepare"] = run_case(case, out / "prepare", command, force_dt, progress, case_text)
-        else:
-            raise EngineFailedError(f"{self.name}: running the preparation stages inside the engine is not "
-                                    "available; the branches start from the reference's saved state")
         saved = [st for st in case.stages if st.save_state][-1]
         state_path = out / "initial_state.json"
-        shutil.copyfile(out / "prepare" / f"state_{saved.name}.json", state_path)
+        if protocol == "reference":
+            metas["prepare"] = run_case(case, out / "prepare", command, force_dt, progress, case_text)
+            shutil.copyfile(out / "prepare" / f"state_{saved.name}.json", state_path)
+        elif protocol == "engine":
+            raw = {k: v for k, v in dict(case.raw).items() if k not in ("branches", "compare")}
+            prep = case_from_dict(json.loads(json.dumps(raw, default=list)), source=case.source)
+            metas["prepare"] = self.run_one(prep, out / "prepare", command, dump_toml(prep.raw), **options)
+            state = state_from_run(out / "prepare", saved.name)
+            tmp = out / "initial_state.json.tmp"
+            tmp.write_text(json.dumps(state))
+            os.replace(tmp, state_path)
+        else:
+            raise CaseError("--engine-opt protocol", protocol, "'reference' or 'engine'")
         state = read_state(state_path)
         for b in case.branches:
             bc = branch_case(case, b, state, state_path=state_path.resolve())
@@ -156,3 +165,21 @@ def _write_meta(out: Path, meta: dict) -> None:
     tmp = out / "meta.json.tmp"
     tmp.write_text(json.dumps(meta, indent=2, default=_jsonable))
     os.replace(tmp, out / "meta.json")
+
+
+def state_from_run(run_dir: Path, stage: str) -> dict:
+    """A state file (reference_dem.case.STATE_FORMAT) from the snapshot that ends ``stage`` in a finished run."""
+    from reference_dem.case import STATE_FORMAT
+    from reference_dem.results import load_run
+    run = load_run(run_dir)
+    snaps = run.snapshots[run.snapshots.label == f"end of {stage}"]
+    if snaps.empty:
+        raise ResultError(f"{run_dir}: no snapshot at the end of stage '{stage}'")
+    k, step = int(snaps.snapshot.iloc[-1]), int(snaps.step.iloc[-1])
+    parts, _ = run.snapshot(k)
+    row = run.series[run.series.step == step].iloc[-1]
+    return {"format": STATE_FORMAT, "case": run.meta.get("case_name"), "stage": stage, "step": step,
+            "t": float(snaps.t.iloc[-1]), "engine": run.meta.get("engine", {}).get("name"),
+            "particles": {c: parts[c].astype(float).tolist() for c in ("x", "y", "r", "vx", "vy", "omega")},
+            "walls": [{"name": w["name"], "point": [float(row[f"wall_{w['name']}_x"]), float(row[f"wall_{w['name']}_y"])],
+                       "normal": list(w["normal"])} for w in run.meta["walls"]]}

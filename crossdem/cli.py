@@ -67,8 +67,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="override a case value, e.g. --set time.dt=5e-5 --set effects.coulomb.phi_deg=15 "
                         "(walls and stages by name: --set walls.top.target_force=10)")
     r.add_argument("--engine-opt", dest="engine_opts", action="append", default=[], metavar="KEY=VALUE",
-                   help="engine option, e.g. precision=float128 (yade: double, longdouble, float128, mpfr150), "
-                        "timeout_s=600")
+                   help="engine option: precision=float128 (yade: double, longdouble, float128, mpfr150); np=2 "
+                        "(liggghts under MPI); protocol=engine (run the preparation stages on the engine too, "
+                        "default: on the reference); timeout_s=600")
     r.add_argument("--force", action="store_true", help="run even if dt exceeds the estimated critical step")
     r.add_argument("--quiet", action="store_true", help="no progress line")
     c = sub.add_parser("check", help="validate a case file and print what its step computes")

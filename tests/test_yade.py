@@ -247,3 +247,22 @@ def test_live_biaxial_yade_run_yields_figures_and_summary(biaxial_yade):
 
 def test_get_adapter_knows_yade():
     assert isinstance(get_adapter("yade"), YadeAdapter)
+
+
+def test_live_whole_protocol_inside_yade(tmp_path):
+    """--engine-opt protocol=engine: deposition, platen and consolidation run in YADE too, and the branches
+    start from YADE's own saved state."""
+    require("yade")
+    out = tmp_path / "full"
+    assert main(["run", str(ROOT / "cases" / "biaxial46.toml"), "--engine", "yade", "--engine-opt", "protocol=engine",
+                 "--out", str(out), "--quiet", "--set", "branches.phi30.stages.compression.duration=0.05",
+                 "--set", "branches.phi15.stages.compression.duration=0.05"]) == 0
+    prep = load_run(out / "prepare")
+    assert prep.meta["engine"]["name"] == "yade"
+    assert list(prep.snapshots.label[-3:]) == ["end of deposition", "end of platen", "end of consolidation"]
+    state = json.loads((out / "initial_state.json").read_text())
+    assert state["engine"] == "yade" and len(state["particles"]["x"]) == 46
+    last = prep.series.iloc[-1]
+    assert abs(abs(last.wall_left_fx) - 20.0) < 0.2            # consolidated to 20 N within 1 % (C5)
+    p0, _ = load_run(out / "phi30").snapshot(0)
+    assert np.array_equal(p0.x.to_numpy(), np.asarray(state["particles"]["x"]))
