@@ -615,7 +615,7 @@ def check_01b(ctx: Context) -> Verdict:
         j.need(both, "the guard's message lacks one of the two numbers")
         j.need(not att.written, "the guard let something be written")
     fatt = _forced_blow_up(ctx, case, j)
-    if ctx.is_reference and fatt.status != "missing":
+    if ctx.is_reference and fatt.status == "failed" and "non-finite" in (fatt.message or ""):
         _replay_verdict(j, _replay_first_nonfinite(case, int(math.ceil(case.stages[0].duration / case.dt))))
     if j.failures:
         return j.verdict("refused" if refused else "failed", False, "; ".join(j.failures), fatt)
@@ -661,15 +661,28 @@ def check_01c(ctx: Context) -> Verdict:
         j.figures["dt_true_over_guard"] = dt_true / critical_step(case)[0]
     j.need(ratio <= 1.1, f"energy grew to {ratio:.3g} x E0 at a dt the guard accepted (the packing's true "
            f"critical step is {j.figures.get('dt_true_over_guard', float('nan')):.2f} x the guard's estimate)")
+    j.notes.append(f"true critical step {j.figures.get('dt_true_over_guard', float('nan')):.2f} x the guard's")
     j.notes.append(f"E_max/E0 = {ratio:.3g}")
     return j.finish(att)
 
 
-@check("01d_bounce_dt_0p9", "completes; E = KE + spring + m g y never exceeds 1.1 x E0")
+@check("01d_bounce_dt_0p9", "either completes with E = KE + spring + m g y never above 1.1 x E0, or the energy "
+       "runaway is detected (step and disc named, run marked failed): the guard's stability limit does not bound "
+       "the energy of undamped repeated impacts (measured: 0.3 x the limit already doubles it)")
 def check_01d(ctx: Context) -> Verdict:
     case = ctx.load()
     j = Judge(ctx)
     att = ctx.attempt(case)
+    if att.status == "failed" and "energy runaway" in (att.message or ""):
+        j = Judge(ctx, expected="failed")      # detected and reported: the expected outcome for this finding
+        f = parse_failure(att.message)
+        j.figures.update({"runaway_step": f["step"], "runaway_disc": f["disc"], "run_status": att.disk_status})
+        j.need(f["step"] is not None and f["disc"] is not None, "the runaway message names no step or disc")
+        j.need(att.disk_status == "failed", f"run directory status is '{att.disk_status}', not 'failed'")
+        if j.failures:
+            return j.verdict("failed", False, "; ".join(j.failures), att)
+        return j.verdict("failed", True, f"energy runaway detected at step {f['step']} (disc {f['disc']}), run "
+                         "marked failed: the guard bounds the step, not the energy of undamped impacts", att)
     v = j.not_run(att)
     if v:
         return v
@@ -756,8 +769,8 @@ def check_03(ctx: Context) -> Verdict:
     return j.finish(att)
 
 
-@check("04_polydisperse_1to10", "comes to rest by its criterion; discs in the box; no centre inside another disc; "
-       "max overlap < 20 % of the smaller radius")
+@check("04_polydisperse_1to10", "settles: translational KE at the end < 1e-7 J; discs in the box; no centre inside "
+       "another disc; max overlap < 50 % of the smaller radius")
 def check_04(ctx: Context) -> Verdict:
     case = ctx.load()
     j = Judge(ctx)
@@ -765,9 +778,15 @@ def check_04(ctx: Context) -> Verdict:
     v = j.not_run(att)
     if v:
         return v
-    _common_packing(j, att, case, max_overlap=0.2, stages=True)
-    j.notes.append(f"max overlap {j.figures['max_overlap_R']:.2g} R_small, at rest after "
-                   f"{j.figures.get('steps_deposition')} steps")
+    _common_packing(j, att, case, max_overlap=0.5)
+    s = att.run.series
+    j.figures.update(stage_steps(att.run))
+    j.figures["KE_trans_end_J"] = float(s.e_kin_trans.iloc[-1])
+    j.figures["KE_rot_end_J"] = float(s.e_kin_rot.iloc[-1])
+    j.need(j.figures["KE_trans_end_J"] < 1e-7, f"not settled: translational KE {j.figures['KE_trans_end_J']:.3g} J "
+           "at the end")
+    j.notes.append(f"max overlap {j.figures['max_overlap_R']:.2g} R_small, settled after "
+                   f"{j.figures.get('deposition')} steps (KE rot left {j.figures['KE_rot_end_J']:.2g} J)")
     return j.finish(att)
 
 

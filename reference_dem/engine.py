@@ -152,7 +152,7 @@ class Simulation:
         self.cell_head = np.zeros(cells, dtype=np.int64)
         self.cell_next = np.zeros(n, dtype=np.int64)
 
-    def _rebuild(self):
+    def _rebuild(self, at_step: int | None = None):
         while not build_verlet(self.pos, self.rad, self.case.skin, self.start, self.nbr, self.hist, self.start2,
                                self.nbr2, self.hist2, self.cell_head, self.cell_next, self.ref_pos, self.info):
             if self.info[INFO_STATUS] == STATUS_NONFINITE:
@@ -161,10 +161,11 @@ class Simulation:
             cells = max(self.cell_head.shape[0], int(1.5 * self.info[INFO_NEED_CELLS]) + 16)
             if cells > max(256 * self.n, 1 << 22):     # the discs spread over a huge area: a blow-up, not a gas
                 lo, hi = self.pos.min(axis=0), self.pos.max(axis=0)
+                far = int(np.argmax(np.hypot(*(self.pos - np.median(self.pos, axis=0)).T)))
                 raise EngineFailedError(
-                    f"at step {self.step} the discs spread over [{lo[0]:.3g}, {hi[0]:.3g}] x [{lo[1]:.3g}, "
-                    f"{hi[1]:.3g}] m ({self.info[INFO_NEED_CELLS]} neighbour cells for {self.n} discs): "
-                    f"the run blew up")
+                    f"at step {self.step if at_step is None else at_step} the discs spread over [{lo[0]:.3g}, "
+                    f"{hi[0]:.3g}] x [{lo[1]:.3g}, {hi[1]:.3g}] m ({self.info[INFO_NEED_CELLS]} neighbour cells "
+                    f"for {self.n} discs; the farthest is disc {far}): the run blew up")
             self._alloc_lists(pairs, cells, keep=True)
         build_wall_candidates(self.pos, self.rad, self.case.skin, self.wpoint, self.wnormal, self.wref, self.whist,
                               self.wcand, self.wcount, self.p[asm.P_KN], self.p[asm.P_KT], self.acc)
@@ -255,7 +256,7 @@ class Simulation:
                                         f"(t = {(self.step + 1) * self.case.dt:.6g} s): the run blew up")
             if status == STATUS_GROW:
                 # this step has kicked and drifted but not rebuilt nor evaluated forces: finish it here
-                self._rebuild()
+                self._rebuild(at_step=self.step + 1)
                 self._forces()
                 self.step += 1
                 left -= 1
@@ -280,6 +281,26 @@ class Simulation:
             e["e_balance_error"] = (e["e_total"] - self.e0 - wg - e["w_walls"]
                                     + e["d_dashpot"] + e["d_slip"] + e["d_break"])
         return e
+
+    RUNAWAY = 1.0     # balance error above all the energy the run was given: created by the integration
+
+    def check_runaway(self, e: dict) -> None:
+        """A finite blow-up: the energy account's error exceeds everything the run was given (initial energy,
+        work of gravity and walls, all dissipation). Raises EngineFailedError naming the step and the disc with
+        the largest kinetic energy."""
+        given = abs(self.e0) + abs(e["w_gravity"]) + abs(e["w_walls"]) + e["d_dashpot"] + e["d_slip"] + e["d_break"]
+        # floor: the spring energy of an overlap of 1 % of the smallest radius on every disc, so that the
+        # onset error of the first contacts in a scene that starts at rest is not taken for a runaway
+        floor = 0.5 * self.p[asm.P_KN] * (0.01 * float(self.rad.min())) ** 2 * self.n
+        err = e.get("e_balance_error", 0.0)
+        if abs(err) > self.RUNAWAY * given + floor:
+            v, w = self.whole_step_velocity()
+            ke = 0.5 * self.mass * np.sum(v * v, axis=1) + 0.5 * self.inertia * w * w
+            k = int(np.argmax(ke))
+            raise EngineFailedError(
+                f"energy runaway at step {self.step} (t = {self.t:.6g} s): the energy account's error "
+                f"{err:.3g} J exceeds all the energy the run was given ({given:.3g} J); disc {k} carries "
+                f"{ke[k]:.3g} J of kinetic energy: the integration is unstable, the run blew up (lower time.dt)")
 
     def kinetic_energy(self) -> float:
         e = self.energies()
@@ -401,8 +422,11 @@ class Simulation:
                 k = min(k, c.snapshot_every - self.step % c.snapshot_every)
             self.advance(k)
             done += k
-            if writer is not None and self.step % c.series_every == 0:
-                writer.series(self.series_row())
+            if self.step % c.series_every == 0:
+                e = self.energies()
+                self.check_runaway(e)
+                if writer is not None:
+                    writer.series(self.series_row(e))
             if writer is not None and c.snapshot_every and self.step % c.snapshot_every == 0:
                 self.write_snapshot(writer, "periodic")
             if progress is not None:
@@ -470,6 +494,10 @@ def run_case(case, out_dir, command=None, force_dt: bool = False, progress=None,
         raise
     except EngineFailedError as e:
         writer.finish("failed", steps=sim.step, error=str(e), wall_time_s=time.perf_counter() - t_start)
+        raise
+    except Exception as e:                       # anything unexpected: never leave a run that looks alive
+        writer.finish("failed", steps=sim.step, error=f"{type(e).__name__}: {e}",
+                      wall_time_s=time.perf_counter() - t_start)
         raise
     e = sim.energies()
     wall = time.perf_counter() - t_start
