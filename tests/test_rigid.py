@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pymunk = pytest.importorskip("pymunk")
+import pymunk  # noqa: E402  (a project dependency: never skipped)
 
 from adapters import ENGINES, get_adapter                                      # noqa: E402
 from adapters.rigid import RIGID_INDEPENDENT, PymunkAdapter, frictions        # noqa: E402
