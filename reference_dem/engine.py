@@ -288,7 +288,8 @@ class Simulation:
         """A finite blow-up: the energy account's error exceeds everything the run was given (initial energy,
         work of gravity and walls, all dissipation). Raises EngineFailedError naming the step and the disc with
         the largest kinetic energy."""
-        given = abs(self.e0) + abs(e["w_gravity"]) + abs(e["w_walls"]) + e["d_dashpot"] + e["d_slip"] + e["d_break"]
+        given = (abs(self.e0) + abs(e["w_gravity"]) + abs(e["w_walls"]) + abs(e["d_dashpot"]) + abs(e["d_slip"])
+                 + abs(e["d_break"]))
         # floor: the spring energy of an overlap of 1 % of the smallest radius on every disc, so that the
         # onset error of the first contacts in a scene that starts at rest is not taken for a runaway
         floor = 0.5 * self.p[asm.P_KN] * (0.01 * float(self.rad.min())) ** 2 * self.n
