@@ -215,7 +215,14 @@ def _box(case):
     g = case.param("gravity", "g") if case.has("gravity") else 0.0
     total_t = sum(st.duration for st in case.stages)
     speed0 = float(np.max(np.hypot(p.vx, p.vy) + np.abs(p.omega) * p.r)) if p.n else 0.0
-    free = (2.0 * speed0 + g * total_t) * total_t          # a loose bound: collisions, free fall
+    def free(axis, sense):
+        """How far free discs can go on a side without a wall: flight at twice the fastest start speed
+        (collisions), a fall under gravity, and a rise bounded by the energy (four times v^2 / 2g)."""
+        if axis == 0 or g == 0.0:
+            return 2.0 * speed0 * total_t
+        if sense > 0:                                     # the low-y side: a fall
+            return 2.0 * speed0 * total_t + 0.5 * g * total_t ** 2
+        return 2.0 * speed0 ** 2 / g                      # the high-y side: a rise
     travel = 0.0
     for w in case.walls:
         d = 0.0
@@ -231,7 +238,7 @@ def _box(case):
     pad = 2.0 * rmax + case.skin
 
     def margin(axis, sense):
-        return (walled if (axis, sense) in faces else free) + pad
+        return (walled if (axis, sense) in faces else free(axis, sense)) + pad
     zh = 2.0 * rmax + case.skin                 # periodic z: no disc meets its own image
     return (min(xs) - margin(0, 1), max(xs) + margin(0, -1), min(ys) - margin(1, 1), max(ys) + margin(1, -1),
             -zh, zh)

@@ -127,9 +127,8 @@ def cmd_run(args) -> int:
         case = load_case(args.case, args.overrides)
         adapter = get_adapter(args.engine)
         adapter.check(case)
-        if args.engine == "reference":          # the guard before any file is written
-            from reference_dem.timestep import check_time_step
-            check_time_step(case, args.force)
+        from reference_dem.timestep import check_time_step
+        check_time_step(case, args.force)        # the guard, for every engine, before any file is written
     except (CaseError, TimeStepError, UnsupportedEffectError) as e:
         _error(str(e))
         return EXIT_BAD_INPUT
