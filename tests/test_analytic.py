@@ -114,7 +114,7 @@ RTOL_SLIDING_IMPULSE = 1.0e-9
 #    beta = 0: e = 1 up to the second-order error of the undamped spring, (1-e) = 0.073 (w0 dt)^2
 #    (measured 3.1e-6 at 6.25e-6 s, 4.5e-5 at 2.5e-5 s): 1-e at DT_OBLIQUE is about 8e-6.
 ATOL_ELASTIC_RESTITUTION = 3.0e-5
-#    Rigid-body spin with the paper's damping (xfail): a tolerance well above the discretisation error
+#    Rigid-body spin with the paper's damping: a tolerance well above the discretisation error
 #    (measured 4e-5 at 1.6e-6 s against the C9 solution), far below the 21 % C9 excess.
 RTOL_OBLIQUE_SPIN_CLOSED_FORM = 1.0e-2
 #    beta > 0: the normal restitution of the wall impact converges at first order (coefficient -95 /s;
