@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from reference_dem.errors import EngineFailedError, EngineMissingError, ResultError
+from reference_dem.errors import EngineFailedError, EngineMissingError, ResultError, UnsupportedEffectError
 
 from .base import Adapter
 
@@ -65,6 +65,20 @@ class Profile:
             raise EngineFailedError(f"{self.executable} {why}; command: {' '.join(cmd)}; run directory: {cwd}; "
                                     f"stderr tail:\n{tail(cwd / 'stderr.txt')}\nstdout tail:\n{tail(cwd / 'stdout.txt')}")
         return info
+
+
+def fmt(x: float) -> str:
+    """A float in generated input: repr, so that it reads back bit for bit."""
+    return repr(float(x))
+
+
+def wall_axis(wall, engine: str, why: str) -> tuple[int, int]:
+    """(axis, sense) of an axis-aligned wall; any other wall is refused for ``engine`` with ``why``."""
+    nx, ny = wall.normal
+    for axis, comp in ((0, nx), (1, ny)):
+        if abs(abs(comp) - 1.0) < 1e-12:
+            return axis, (1 if comp > 0 else -1)
+    raise UnsupportedEffectError(engine, f"wall '{wall.name}'", f"{why}; normal {list(wall.normal)} is not")
 
 
 def tail(path: Path, lines: int = 20) -> str:

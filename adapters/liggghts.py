@@ -54,7 +54,7 @@ import numpy as np
 
 from reference_dem.errors import CaseError, EngineMissingError, ResultError, UnsupportedEffectError
 
-from .external import ExternalAdapter, Profile
+from .external import fmt as _f, wall_axis, ExternalAdapter, Profile
 
 HUGE_TARGET = 2.0 ** 996     # servo target of a wall moving at a prescribed speed (|F| is lost against it)
 STRIP_DIAMETERS = 3.0        # strip length in disc diameters (long triangles trip an assertion, see the notes)
@@ -62,17 +62,8 @@ SLIP_TOL = 1e-12             # |kt shear| >= cap (1 - SLIP_TOL): the contact sli
 VERSION_PREFIX = "LIGGGHTS (Version"
 
 
-def _f(x: float) -> str:
-    return repr(float(x))
-
-
 def _axis(wall) -> tuple[int, int]:
-    nx, ny = wall.normal
-    for axis, comp in ((0, nx), (1, ny)):
-        if abs(abs(comp) - 1.0) < 1e-12:
-            return axis, (1 if comp > 0 else -1)
-    raise UnsupportedEffectError("liggghts", f"wall '{wall.name}'", "LIGGGHTS mesh walls here are axis-aligned "
-                                 f"strips spanning the box; normal {list(wall.normal)} is not")
+    return wall_axis(wall, "liggghts", "LIGGGHTS mesh walls here are axis-aligned strips spanning the box")
 
 
 # ----------------------------------------------------------------------------- profile

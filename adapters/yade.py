@@ -33,23 +33,14 @@ import numpy as np
 
 from reference_dem.errors import ResultError, UnsupportedEffectError
 
-from .external import ExternalAdapter, Profile
+from .external import fmt as _f, wall_axis, ExternalAdapter, Profile
 
 PRECISIONS = {"double": "yade", "longdouble": "yade-longdouble", "float128": "yade-float128",
               "mpfr150": "yade-mpfr150"}
 
 
 def _axis(wall) -> tuple[int, int]:
-    nx, ny = wall.normal
-    for axis, comp in ((0, nx), (1, ny)):
-        if abs(abs(comp) - 1.0) < 1e-12:
-            return axis, (1 if comp > 0 else -1)
-    raise UnsupportedEffectError("yade", f"wall '{wall.name}'", "YADE walls are axis-aligned; normal "
-                                 f"{list(wall.normal)} is not")
-
-
-def _f(x: float) -> str:
-    return repr(float(x))
+    return wall_axis(wall, "yade", "YADE walls are axis-aligned")
 
 
 class YadeAdapter(ExternalAdapter):

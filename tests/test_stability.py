@@ -6,6 +6,7 @@ The reference's suite runs once per session (about 10 s); the external engines' 
 mode, fixed-duration stages capped at 2e4 steps, the engines side by side on two threads).
 """
 import json
+import os
 import shutil
 import sys
 from pathlib import Path
@@ -194,6 +195,8 @@ def test_external_engine_verdicts_are_recorded(external, engine):
     if exe is not None:
         require(exe)                      # skips here, fails when CI=true
     elif not _installed(engine):
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"CI=true: engine '{engine}' is not installed; the CI set-up must install it")
         pytest.skip(f"engine '{engine}' is not installed")
     out, vs = external
     cells = {c: vs[(c, engine)] for c in CASES}
