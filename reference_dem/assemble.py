@@ -96,7 +96,7 @@ def _contact_block(pl: Plan, wall: bool) -> str:
     run-time parameters. Outputs: fn, ft.
     """
     tang = pl.tangential and (pl.wall_tangential if wall else True)
-    tanphi, coh = ("P_TANPHI_W", "P_COH_W") if wall else ("P_TANPHI", "P_COH")
+    tanphi, coh = ("tanphi_w", "coh_w") if wall else ("tanphi", "coh")
     L = []
     L.append("vn = vrx * nx + vry * ny                      # overlap rate, > 0 when approaching")
     if pl.normal_form == "total":
@@ -119,7 +119,7 @@ def _contact_block(pl: Plan, wall: bool) -> str:
         L.append("ft0 = hist[h, H_FT]")
         L.append("ft = ft0 + kt * vt * dt                        # eq. (2): incremental tangential spring")
         if pl.coulomb:
-            L.append(f"cap = p[{tanphi}] * fn + p[{coh}]             # slip law: Fn tan(phi) + C (C9)")
+            L.append(f"cap = {tanphi} * fn + {coh}                # slip law: Fn tan(phi) + C (C9)")
             L.append("if abs(ft) > cap:")
             L.append("    ft = cap if ft > 0.0 else -cap             # elastic part (the history) rescaled to the cap")
             L.append("    # dissipated = work done on the spring over the step - change of its stored energy")
@@ -176,21 +176,35 @@ def step_source(pl: Plan) -> str:
     tang = pl.tangential
     wtang = pl.tangential and pl.wall_tangential
 
+    # Row i of the list: disc i's values are read once, and what the row adds to disc i is summed in
+    # locals and stored once after the row (j > i in every pair, so no pair of the row writes disc i).
+    row_head = ["xi = pos[i, 0]", "yi = pos[i, 1]", "ri = rad[i]", "vxi = vel[i, 0]", "vyi = vel[i, 1]",
+                "fxi = 0.0", "fyi = 0.0"]
+    row_tail = ["force[i, 0] += fxi", "force[i, 1] += fyi"]
+    if tang:
+        row_head += ["wi = omega[i]", "ti = 0.0"]
+        row_tail += ["torque[i] += ti"]
+    if pl.dashpots:
+        row_head += ["dxi = 0.0", "dyi = 0.0"]
+        row_tail += ["fdamp[i, 0] += dxi", "fdamp[i, 1] += dyi"]
+        if tang:
+            row_head += ["dti = 0.0"]
+            row_tail += ["tdamp[i] += dti"]
     pair = [_separation_guard(_separation_block(pl, False)),
             "nx = dx / dist", "ny = dy / dist",
-            "vrx = vel[i, 0] - vel[j, 0]", "vry = vel[i, 1] - vel[j, 1]"]
+            "vrx = vxi - vel[j, 0]", "vry = vyi - vel[j, 1]"]
     if tang:
-        pair += [f"ci = {_lever(pl, 'rad[i]')}", f"cj = {_lever(pl, 'rad[j]')}",
-                 "wsum = omega[i] * ci + omega[j] * cj"]
+        pair += [f"ci = {_lever(pl, 'ri')}", f"cj = {_lever(pl, 'rj')}",
+                 "wsum = wi * ci + omega[j] * cj"]
     pair += [_contact_block(pl, False),
-             "force[i, 0] -= fx", "force[i, 1] -= fy", "force[j, 0] += fx", "force[j, 1] += fy"]
+             "fxi -= fx", "fyi -= fy", "force[j, 0] += fx", "force[j, 1] += fy"]
     if tang:
-        pair += ["torque[i] -= ci * ft                           # eq. (6)", "torque[j] -= cj * ft"]
+        pair += ["ti -= ci * ft                                  # eq. (6)", "torque[j] -= cj * ft"]
     if pl.dashpots:   # the dashpot share of the force, for the energy account (paired with v(n) at the kick)
         pair += ["dfx = fdn * nx - fdt * ny", "dfy = fdn * ny + fdt * nx",
-                 "fdamp[i, 0] -= dfx", "fdamp[i, 1] -= dfy", "fdamp[j, 0] += dfx", "fdamp[j, 1] += dfy"]
+                 "dxi -= dfx", "dyi -= dfy", "fdamp[j, 0] += dfx", "fdamp[j, 1] += dfy"]
         if tang:
-            pair += ["tdamp[i] -= ci * fdt", "tdamp[j] -= cj * fdt"]
+            pair += ["dti -= ci * fdt", "tdamp[j] -= cj * fdt"]
 
     wall = [_separation_guard(_separation_block(pl, True)),
             "nx = -wnormal[w, 0]", "ny = -wnormal[w, 1]",
@@ -208,36 +222,40 @@ def step_source(pl: Plan) -> str:
             wall += ["tdamp[i] -= ci * fdt"]
     wall_body = "\n".join(wall).replace("hist[", "whist[")
 
-    zero = ["for i in range(n):", "    force[i, 0] = 0.0", "    force[i, 1] = 0.0"]
-    if tang:
-        zero.append("    torque[i] = 0.0")
-    if pl.dashpots:
-        zero += ["    fdamp[i, 0] = 0.0", "    fdamp[i, 1] = 0.0"] + (["    tdamp[i] = 0.0"] if tang else [])
-    zero += ["for w in range(nw):", "    wforce[w, 0] = 0.0", "    wforce[w, 1] = 0.0"]
-    if pl.dashpots:
-        zero += ["    wdamp[w, 0] = 0.0", "    wdamp[w, 1] = 0.0"]
-    kick = ["dash = 0.0", "for i in range(n):",
-            "    ax = force[i, 0] * inv_m[i]",
-            "    ay = force[i, 1] * inv_m[i] - g                    # eq. (5) with gravity" if pl.gravity else
-            "    ay = force[i, 1] * inv_m[i]"]
+    # one pass over the discs per step: kick with F(n), drift, then clear the force arrays for F(n+1)
+    kick = ["ax = force[i, 0] * inv_m[i]",
+            "ay = force[i, 1] * inv_m[i] - g                        # eq. (5) with gravity" if pl.gravity else
+            "ay = force[i, 1] * inv_m[i]"]
     if pl.dashpots:   # dissipation = -(work of the dashpot forces) with the whole-step velocity v(n)
-        kick.append("    dash += fdamp[i, 0] * (vel[i, 0] + 0.5 * dt * ax) + fdamp[i, 1] * (vel[i, 1] + 0.5 * dt * ay)")
-    kick += ["    vel[i, 0] += dt * ax", "    vel[i, 1] += dt * ay"]
+        kick.append("dash += fdamp[i, 0] * (vel[i, 0] + 0.5 * dt * ax) + fdamp[i, 1] * (vel[i, 1] + 0.5 * dt * ay)")
+    kick += ["vel[i, 0] += dt * ax", "vel[i, 1] += dt * ay"]
     if tang:
-        kick.append("    alpha = torque[i] * inv_I[i]                     # eq. (6)")
+        kick.append("alpha = torque[i] * inv_I[i]                         # eq. (6)")
         if pl.dashpots:
-            kick.append("    dash += tdamp[i] * (omega[i] + 0.5 * dt * alpha)")
-        kick.append("    omega[i] += dt * alpha")
-    if pl.dashpots:
-        kick.append("acc[A_DASH] -= dt * dash")
-    drift = ["check = 0.0", "moved = 0.0", "for i in range(n):",
-             "    pos[i, 0] += dt * vel[i, 0]", "    pos[i, 1] += dt * vel[i, 1]",
-             "    check += pos[i, 0] + pos[i, 1]",
-             "    mx = pos[i, 0] - ref_pos[i, 0]", "    my = pos[i, 1] - ref_pos[i, 1]",
-             "    moved = max(moved, mx * mx + my * my)      # for the Verlet-list check"]
+            kick.append("dash += tdamp[i] * (omega[i] + 0.5 * dt * alpha)")
+        kick.append("omega[i] += dt * alpha")
+    drift = ["pos[i, 0] += dt * vel[i, 0]", "pos[i, 1] += dt * vel[i, 1]",
+             "check += pos[i, 0] + pos[i, 1]",
+             "mx = pos[i, 0] - ref_pos[i, 0]", "my = pos[i, 1] - ref_pos[i, 1]",
+             "moved = max(moved, mx * mx + my * my)          # for the Verlet-list check"]
     if tang:
-        drift.append("    theta[i] += dt * omega[i]")
-        drift.append("    check += omega[i]                           # a non-finite spin stops the run too")
+        drift.append("theta[i] += dt * omega[i]")
+        drift.append("check += omega[i]                               # a non-finite spin stops the run too")
+    zero_disc = ["force[i, 0] = 0.0", "force[i, 1] = 0.0"]
+    if tang:
+        zero_disc.append("torque[i] = 0.0")
+    if pl.dashpots:
+        zero_disc += ["fdamp[i, 0] = 0.0", "fdamp[i, 1] = 0.0"] + (["tdamp[i] = 0.0"] if tang else [])
+    zero_wall = ["for w in range(nw):", "    wforce[w, 0] = 0.0", "    wforce[w, 1] = 0.0"]
+    if pl.dashpots:
+        zero_wall += ["    wdamp[w, 0] = 0.0", "    wdamp[w, 1] = 0.0"]
+    zero = ["for i in range(n):"] + _ind("\n".join(zero_disc), 4).split("\n") + zero_wall
+    disc_pass = (["dash = 0.0"] if pl.dashpots else []) + ["check = 0.0", "moved = 0.0", "for i in range(n):",
+                 "    # kick: v(n+1/2) = v(n-1/2) + dt F(n)/m"] + _ind("\n".join(kick), 4).split("\n") + \
+                ["    # drift: x(n+1) = x(n) + dt v(n+1/2)"] + _ind("\n".join(drift), 4).split("\n") + \
+                ["    # F(n) is spent: clear it for F(n+1)"] + _ind("\n".join(zero_disc), 4).split("\n")
+    if pl.dashpots:
+        disc_pass.append("acc[A_DASH] -= dt * dash")
     servo = ""
     if pl.servo_walls:
         servo = textwrap.dedent("""\
@@ -280,6 +298,38 @@ def step_source(pl: Plan) -> str:
         wall_drift = wall_drift.replace(
             "DAMP", "acc[A_DASH] -= (wdamp[w, 0] * vx + wdamp[w, 1] * vy) * dt" if pl.dashpots else "")
 
+    body = "\n".join([
+        "# disc-disc contacts from the Verlet list; n from i to j. Indices read from arrays are made unsigned",
+        "# so that numba does not emit its negative-index wrap-around on every access (10 % of the loop).",
+        "for i in range(n):",
+        _ind("\n".join(row_head), 4),
+        "    for h in range(np.uint64(start[i]), np.uint64(start[i + 1])):",
+        "        j = np.uint64(nbr[h])",
+        "        dx = pos[j, 0] - xi",
+        "        dy = pos[j, 1] - yi",
+        "        dist = np.sqrt(dx * dx + dy * dy)",
+        "        rj = rad[j]",
+        "        delta = ri + rj - dist",
+        _ind("\n".join(pair), 8),
+        _ind("\n".join(row_tail), 4),
+        "# disc-wall contacts, over the candidates within r + skin: i = disc, j = wall, n from the disc to the wall",
+        "for c in range(wcount[0]):",
+        "    i = np.uint64(wcand[c, 0])",
+        "    w = np.uint64(wcand[c, 1])",
+        "    h = i * np.uint64(nw) + w",
+        "    delta = rad[i] - ((pos[i, 0] - wpoint[w, 0]) * wnormal[w, 0] + (pos[i, 1] - wpoint[w, 1]) * wnormal[w, 1])",
+        _ind(wall_body, 4)])
+    consts = ["dt = p[P_DT]", "kn = p[P_KN]"]       # run-time parameters of the listed effects only
+    if tang:
+        consts.append("kt = p[P_KT]")
+    if pl.dashpots:
+        consts += ["cn = p[P_CN]"] + (["ct = p[P_CT]"] if tang else [])
+    if pl.coulomb and tang:
+        consts += ["tanphi = p[P_TANPHI]", "coh = p[P_COH]"]
+        if wtang:
+            consts += ["tanphi_w = p[P_TANPHI_W]", "coh_w = p[P_COH_W]"]
+    consts = "\n".join(consts)
+
     return f'''\
 # Generated by reference_dem.assemble; do not edit. Effects in this step:
 #   {"; ".join(pl.effects())}
@@ -298,28 +348,9 @@ def forces(p, pos, vel, omega, force, torque, rad, start, nbr, hist, wpoint, wno
     """F(n+1) and torques at x(n+1) with v(n+1/2); wforce is the force of the discs on each wall."""
     n = pos.shape[0]
     nw = wpoint.shape[0]
-    dt = p[P_DT]
-    kn = p[P_KN]
-    kt = p[P_KT]
-    cn = p[P_CN]
-    ct = p[P_CT]
+{_ind(consts, 4)}
 {_ind(chr(10).join(zero), 4)}
-    # disc-disc contacts from the Verlet list; n from i to j
-    for i in range(n):
-        for h in range(start[i], start[i + 1]):
-            j = nbr[h]
-            dx = pos[j, 0] - pos[i, 0]
-            dy = pos[j, 1] - pos[i, 1]
-            dist = np.sqrt(dx * dx + dy * dy)
-            delta = rad[i] + rad[j] - dist
-{_ind(chr(10).join(pair), 12)}
-    # disc-wall contacts, over the candidates within r + skin: i = disc, j = wall, n from the disc to the wall
-    for c in range(wcount[0]):
-        h = wcand[c]
-        i = h // nw
-        w = h - i * nw
-        delta = rad[i] - ((pos[i, 0] - wpoint[w, 0]) * wnormal[w, 0] + (pos[i, 1] - wpoint[w, 1]) * wnormal[w, 1])
-{_ind(wall_body, 8)}
+{_ind(body, 4)}
 
 
 @njit(cache=True, error_model="numpy")
@@ -327,19 +358,21 @@ def run_chunk(nsteps, p, pos, vel, theta, omega, force, torque, rad, inv_m, inv_
               start, nbr, hist, start2, nbr2, hist2, cell_head, cell_next, ref_pos, info,
               wpoint, wnormal, wvel, wvel_prev, wforce, whist, moving, servo, starget, sgain, svmax, sscale, acc,
               fdamp, tdamp, wdamp, wcand, wcount, wref):
-    """Advance up to nsteps steps. Returns the number of whole steps done; info[INFO_STATUS] says why it stopped."""
+    """Advance up to nsteps steps. Returns the number of whole steps done; info[INFO_STATUS] says why it stopped.
+
+    The force evaluation is written out here (the same text as forces()) so that one step is one loop
+    over the discs and one over the contacts, with no call in between."""
     n = pos.shape[0]
-    dt = p[P_DT]
+    nw = wpoint.shape[0]
+{_ind(consts, 4)}
     g = p[P_G]
     half_skin = 0.5 * p[P_SKIN]
     info[INFO_STATUS] = STATUS_OK
     for step in range(nsteps):
 {_ind(servo, 8)}
-        # kick: v(n+1/2) = v(n-1/2) + dt F(n)/m
-{_ind(chr(10).join(kick), 8)}
-        # drift: x(n+1) = x(n) + dt v(n+1/2)
-{_ind(chr(10).join(drift), 8)}
+{_ind(chr(10).join(disc_pass), 8)}
 {_ind(wall_drift, 8)}
+{_ind(chr(10).join(zero_wall), 8)}
         if not np.isfinite(check):
             info[INFO_STATUS] = STATUS_NONFINITE
             return step
@@ -349,8 +382,8 @@ def run_chunk(nsteps, p, pos, vel, theta, omega, force, torque, rad, inv_m, inv_
                 return step
             build_wall_candidates(pos, rad, p[P_SKIN], wpoint, wnormal, wref, whist, wcand, wcount, p[P_KN],
                                   p[P_KT], acc)
-        forces(p, pos, vel, omega, force, torque, rad, start, nbr, hist, wpoint, wnormal, wvel, wforce, whist, acc,
-               fdamp, tdamp, wdamp, wcand, wcount)
+        # forces F(n+1) at x(n+1) with v(n+1/2)
+{_ind(body, 8)}
     return nsteps
 '''
 

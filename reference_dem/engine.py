@@ -101,7 +101,7 @@ class Simulation:
         self.p = self._params()
         self._alloc_lists(pairs=max(16, 4 * n), cells=max(16, 4 * n))
         self.ref_pos = np.zeros_like(self.pos)
-        self.wcand = np.zeros(max(n * nw, 1), dtype=np.int64)
+        self.wcand = np.zeros((max(n * nw, 1), 2), dtype=np.int64)
         self.wcount = np.zeros(1, dtype=np.int64)
         self.wref = self.wpoint.copy()
         self._rebuild()
@@ -374,6 +374,30 @@ class Simulation:
         a, b = (names.index(x) for x in self.case.specimen["axial"])
         return span(self.wpoint, self.wnormal, a, b)
 
+    def _checks_to_skip(self, stage, done: int) -> int:
+        """Steps (a multiple of check_every, from a check point) over which 'axial_strain_above' certainly
+        stays unmet: the specimen height cannot fall faster than its axial walls move (a velocity wall at
+        its speed, a servo wall at its v_max). The check points are the same as when every one is
+        evaluated; those skipped could not have stopped the stage, so the run is the same, in fewer chunks."""
+        limit = stage.until.get("axial_strain_above")
+        if limit is None or done % stage.check_every or self.stage_h0 is None:
+            return 0
+        names = [w.name for w in self.case.walls]
+        rate = 0.0
+        for name in self.case.specimen["axial"]:
+            k = names.index(name)
+            if k in self.servo:
+                rate += float(self.svmax[list(self.servo).index(k)])
+            else:
+                rate += float(np.hypot(*self.wvel[k]))
+        need = limit * self.stage_h0 - (self.stage_h0 - self.specimen_height())   # height still to lose
+        if need <= 0.0:
+            return 0
+        if rate == 0.0:
+            return sys.maxsize        # the height cannot change: the criterion cannot become true
+        steps = int(need / (rate * self.case.dt) * (1.0 - 1e-9))
+        return (steps // stage.check_every) * stage.check_every
+
     def criteria_met(self, until) -> bool:
         """All stop criteria of a stage hold at step n."""
         for name, value in until.items():
@@ -418,7 +442,7 @@ class Simulation:
             k = total - done
             k = min(k, c.series_every - self.step % c.series_every)
             if stage.until:
-                k = min(k, stage.check_every - done % stage.check_every)
+                k = min(k, max(stage.check_every - done % stage.check_every, self._checks_to_skip(stage, done)))
             if c.snapshot_every:
                 k = min(k, c.snapshot_every - self.step % c.snapshot_every)
             self.advance(k)

@@ -122,7 +122,8 @@ def build_verlet(pos, rad, skin, start, nbr, hist, start2, nbr2, hist2, cell_hea
 
 @njit(cache=True, error_model="numpy")
 def build_wall_candidates(pos, rad, skin, wpoint, wnormal, wref, whist, wcand, wcount, kn, kt, acc):
-    """List the disc-wall pairs h = i * nw + w closer than r_i + skin (the wall loop visits only these).
+    """List the disc-wall pairs (i, w) closer than r_i + skin (the wall loop visits only these); their history
+    rows are whist[i * nw + w].
 
     A pair that leaves the list while its history still says 'in contact' is released here (its spring
     energy booked as d_break), so that the history of every pair off the list is zero.
@@ -134,7 +135,8 @@ def build_wall_candidates(pos, rad, skin, wpoint, wnormal, wref, whist, wcand, w
             h = i * nw + w
             d = (pos[i, 0] - wpoint[w, 0]) * wnormal[w, 0] + (pos[i, 1] - wpoint[w, 1]) * wnormal[w, 1]
             if d < rad[i] + skin:
-                wcand[m] = h
+                wcand[m, 0] = i
+                wcand[m, 1] = w
                 m += 1
             elif whist[h, H_OUT_OV] > 0.0:
                 if kn > 0.0:

@@ -28,10 +28,29 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.optimize import brentq
 
 from reference_dem.case import case_from_dict
 from reference_dem.engine import Simulation
+
+
+def brentq(f, a, b, xtol=1e-16, rtol=1e-14, maxiter=200):
+    """A root of f in [a, b] (f(a), f(b) of opposite signs) by bisection, to |b - a| <= xtol + rtol |x|."""
+    fa, fb = f(a), f(b)
+    if fa == 0.0:
+        return a
+    if fb == 0.0:
+        return b
+    assert fa * fb < 0.0, (a, b, fa, fb)
+    for _ in range(maxiter):
+        m = 0.5 * (a + b)
+        fm = f(m)
+        if fm == 0.0 or b - a <= xtol + rtol * abs(m):
+            return m
+        if (fm < 0.0) == (fa < 0.0):
+            a, fa = m, fm
+        else:
+            b = m
+    return 0.5 * (a + b)
 
 ROOT = Path(__file__).resolve().parents[1]
 TWO_DISC_TOML = ROOT / "cases" / "two_disc_impact.toml"

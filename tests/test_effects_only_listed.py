@@ -62,11 +62,11 @@ def test_generated_step_lists_only_the_case_effects():
     sim = Simulation(case_from_dict(scene({})))
     src = sim.kernel.SOURCE
     assert sim.plan.effects() == ["normal_spring(total, tension=clip)"]
-    for absent in ("- g", "cn * vn", "P_TANPHI]", "torque[i] -=", "servo.shape", "omega[i] +="):
+    for absent in ("- g", "cn * vn", "P_TANPHI]", "torque[j] -=", "servo.shape", "omega[i] +="):
         assert absent not in src, absent
     full = Simulation(case_from_dict(scene({"gravity": {"g": 9.81}, "dashpots": {"beta": 5e-4},
                                             "tangential_spring": {"kt": 5e3}, "coulomb": {"phi_deg": 30.0}})))
-    for present in ("- g", "cn * vn", "P_TANPHI]", "torque[i] -=", "omega[i] +="):
+    for present in ("- g", "cn * vn", "P_TANPHI]", "torque[j] -=", "omega[i] +="):
         assert present in full.kernel.SOURCE, present
 
 
