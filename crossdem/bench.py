@@ -1,17 +1,19 @@
 """``crossdem bench``: what the reference engine costs, beside LIGGGHTS and YADE, on this machine.
 
-Sections of the report (bench.md, bench.csv, bench_scaling.png):
-1. the cost of each effect: 46 discs at rest (cases/deposit46.toml settled), timed in one
-   compiled chunk, with all effects and with each one removed;
-2. the 46-disc biaxial compression from the shared initial state (cases/biaxial46.toml, phi30):
-   time per step of every engine (external engines: the difference of two run lengths, so that
-   start-up cancels), and the whole process (start-up and compilation included) of the full
-   compression, for the reference with a warm and with a cold kernel cache;
-3. scaling: generated assemblies of N discs (area fraction 0.45, random velocities 0.05 m/s,
-   four walls, all effects but gravity), time per particle-step and peak resident memory per
-   disc, each N in a fresh process; LIGGGHTS serial and --np 2 beside where installed.
-Wall-clock time, best of repeats, single thread for the reference. Targets are checked here,
-not in timed tests.
+Sections of the report (bench.md, bench.json, bench_scaling.png):
+1. the cost of each effect: the 46-disc biaxial compression (cases/biaxial46.toml, phi30, from the
+   shared initial state, with the stage's servo sides and moving platen), timed with all effects
+   and with each one removed, the servo walls and all wall motion included; the column "the step
+   computes" is the generated step's own list, so a removed effect is seen to be absent;
+2. the 46-disc compression: time per step of every engine (external engines: the difference of
+   two run lengths, so that start-up cancels), and the whole process (start-up, kernel loading and
+   output included) of the full compression to 15 % strain, for the reference with a warm and with
+   a cold kernel cache;
+3. scaling: generated assemblies of N discs (area fraction 0.45, random velocities 0.05 m/s, four
+   walls, all effects but gravity), the same case file for every engine: time per particle-step
+   and peak resident memory per disc (each N in a fresh process); LIGGGHTS serial and np = 2 beside.
+Wall-clock time, best of repeats, one thread for the reference. Targets (issue 9) are checked in
+the report, not in timed tests.
 """
 from __future__ import annotations
 
@@ -26,36 +28,55 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-CASE = ROOT / "cases" / "deposit46.toml"
 BIAXIAL = ROOT / "cases" / "biaxial46.toml"
+
+
+def _without(raw: dict, drop: list[str]) -> dict:
+    """The compression case with effects removed; 'servo' and 'motion' stand for the stage's wall motions."""
+    raw = json.loads(json.dumps(raw))
+    raw["effects"] = {k: v for k, v in raw["effects"].items() if k not in drop}
+    for name, m in raw["stages"][0].get("walls", {}).items():
+        if ("servo" in drop and m.get("motion") == "servo") or "motion" in drop:
+            raw["stages"][0]["walls"][name] = {"motion": "fixed"}
+    return raw
+
+
 VARIANTS = [
     ("all effects of the case", []),
     ("without gravity", ["gravity"]),
     ("without dashpots", ["dashpots"]),
-    ("without coulomb (tangential spring unlimited)", ["coulomb"]),
+    ("without coulomb (tangential springs unlimited, at the walls too)", ["coulomb"]),
     ("without tangential spring, coulomb (no rotation)", ["coulomb", "tangential_spring"]),
+    ("without servo walls (sides fixed, platen moving)", ["servo"]),
+    ("without wall motion (every wall fixed)", ["motion"]),
 ]
 
 
-def _time_variant(drop: list[str], steps: int, repeats: int = 3):
-    from reference_dem.case import case_from_dict, load_case
+def _time_steps(case, steps: int, repeats: int = 5):
+    """Best time per step (us) over repeats, each from the case's start with the first stage's walls."""
     from reference_dem.engine import Simulation
-    base = load_case(CASE)
-    sim0 = Simulation(base)
-    sim0.run_stage(base.stages[0])                     # a packing at rest: realistic contact count
-    raw = dict(base.raw)
-    raw["effects"] = {k: v for k, v in raw["effects"].items() if k not in drop}
-    raw["particles"] = {"list": [{"x": float(x), "y": float(y), "r": float(r)}
-                                 for x, y, r in zip(sim0.pos[:, 0], sim0.pos[:, 1], sim0.rad)],
-                        "overlap_tolerance": 0.4}
-    sim = Simulation(case_from_dict(raw))
-    sim.advance(1000)
-    best = float("inf")
+    best, sim = float("inf"), None
     for _ in range(repeats):
+        sim = Simulation(case)
+        sim.set_wall_motions(case.stages[0].walls)
+        sim.advance(100)
         t0 = time.perf_counter()
         sim.advance(steps)
         best = min(best, time.perf_counter() - t0)
-    return 1e6 * best / steps, sim.energies()["n_contacts"], sim.plan.effects()
+    return 1e6 * best / steps, sim
+
+
+def effect_rows(work: Path, steps: int, log=print) -> list[dict]:
+    from reference_dem.case import case_from_dict
+    base = _compression_case(work)
+    rows = []
+    for label, drop in VARIANTS:
+        case = case_from_dict(_without(dict(base.raw), drop), source=str(BIAXIAL))
+        us, sim = _time_steps(case, steps)
+        rows.append({"variant": label, "us_per_step": us, "contacts": int(sim.energies()["n_contacts"]),
+                     "step_computes": "; ".join(sim.plan.effects())})
+        log(f"  {label:50s} {us:7.3f} us/step  ({rows[-1]['contacts']} contacts at the end)")
+    return rows
 
 
 # ----------------------------------------------------------------------------- 2. the 46-disc compression
@@ -78,22 +99,14 @@ def _compression_case(work: Path, duration: float | None = None):
     return case_from_dict(raw, source=str(BIAXIAL))
 
 
-def compression_rows(work: Path, engines: list[str], log=print) -> list[dict]:
+def compression_rows(work: Path, engines: list[str], steps: int = 5000, log=print) -> list[dict]:
     from adapters import ENGINES, get_adapter
     from reference_dem.case import dump_toml
-    from reference_dem.engine import Simulation
     rows = []
     case = _compression_case(work)
-    sim = Simulation(case)
-    sim.advance(100)
-    best = float("inf")
-    for _ in range(3):
-        s2 = Simulation(case)
-        t0 = time.perf_counter()
-        s2.advance(5000)
-        best = min(best, time.perf_counter() - t0)
-    rows.append({"engine": "reference", "option": "", "us_per_step": 1e6 * best / 5000})
-    log(f"  reference: {rows[-1]['us_per_step']:.3f} us/step")
+    us, _ = _time_steps(case, steps)
+    rows.append({"engine": "reference", "option": "", "us_per_step": us})
+    log(f"  reference: {us:.3f} us/step")
     for eng in engines:
         if eng == "reference" or eng not in ENGINES:
             continue
@@ -105,10 +118,11 @@ def compression_rows(work: Path, engines: list[str], log=print) -> list[dict]:
                 rows.append({"engine": eng, "option": str(opts), "us_per_step": float("nan"), "note": str(e)})
                 continue
             times = {}
-            for dur in (0.1, 0.5):
+            for dur in (0.1, 0.5):                 # best of two runs of each length
                 c = _compression_case(work, dur)
-                meta = ad.run_one(c, work / f"{eng}{opts.get('np', '')}_{dur}", case_text=dump_toml(c.raw), **opts)
-                times[dur] = (meta["engine_run"]["wall_time_s"], round(dur / c.dt))
+                wall = min(ad.run_one(c, work / f"{eng}{opts.get('np', '')}_{dur}", case_text=dump_toml(c.raw),
+                                      **opts)["engine_run"]["wall_time_s"] for _ in range(2))
+                times[dur] = (wall, round(dur / c.dt))
             (t1, n1), (t2, n2) = times[0.1], times[0.5]
             rows.append({"engine": eng, "option": " ".join(f"{k}={v}" for k, v in opts.items()),
                          "us_per_step": 1e6 * (t2 - t1) / (n2 - n1), "startup_s": t1 - n1 * (t2 - t1) / (n2 - n1)})
@@ -117,21 +131,31 @@ def compression_rows(work: Path, engines: list[str], log=print) -> list[dict]:
 
 
 def whole_process_rows(work: Path, engines, log=print) -> list[dict]:
-    """The full compression (to 15 % strain) as a whole process: reference warm and cold, external engines."""
+    """The full compression (to 15 % strain) as a whole process: reference warm and cold, external engines.
+
+    Warm: the kernel cache and Python's bytecode cache filled by a first run, best of three. Cold: an
+    empty kernel cache (every kernel compiled), once."""
     from adapters import ENGINES, get_adapter
     from reference_dem.case import dump_toml
     case = _compression_case(work)
     path = work / "compression.toml"
     path.write_text(dump_toml(case.raw))
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    cmd = [sys.executable, "-m", "crossdem.cli", "run", str(path), "--out", str(work / "whole_ref"), "--quiet"]
+
+    def once(extra):
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, env={**env, **extra}, capture_output=True)
+        return time.perf_counter() - t0
+
     rows = []
     cold = tempfile.mkdtemp(prefix="crossdem-cold-")
-    for label, env in (("reference, cold cache", {"CROSSDEM_CACHE": cold, "NUMBA_CACHE_DIR": cold}),
-                       ("reference, warm cache", {})):
-        t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "crossdem.cli", "run", str(path), "--out", str(work / "whole_ref"),
-                        "--quiet"], check=True, env={**os.environ, **env}, capture_output=True)
-        rows.append({"what": label, "wall_s": time.perf_counter() - t0})
-        log(f"  whole process, {label}: {rows[-1]['wall_s']:.2f} s")
+    rows.append({"what": "reference, cold kernel cache", "wall_s": once({"CROSSDEM_CACHE": cold,
+                                                                          "NUMBA_CACHE_DIR": cold})})
+    log(f"  whole process, {rows[-1]['what']}: {rows[-1]['wall_s']:.2f} s")
+    once({})
+    rows.append({"what": "reference, warm cache", "wall_s": min(once({}) for _ in range(3))})
+    log(f"  whole process, {rows[-1]['what']}: {rows[-1]['wall_s']:.2f} s")
     for eng in engines:
         if eng == "reference" or eng not in ENGINES:
             continue
@@ -140,54 +164,153 @@ def whole_process_rows(work: Path, engines, log=print) -> list[dict]:
             ad.profile().which()
         except Exception:                          # noqa: BLE001
             continue
-        meta = ad.run_one(case, work / f"whole_{eng}", case_text=dump_toml(case.raw))
-        rows.append({"what": f"{eng} (engine process)", "wall_s": meta["engine_run"]["wall_time_s"]})
+        best = min(ad.run_one(case, work / f"whole_{eng}", case_text=dump_toml(case.raw))["engine_run"]["wall_time_s"]
+                   for _ in range(2))
+        rows.append({"what": f"{eng} (engine process)", "wall_s": best})
         log(f"  whole process, {eng}: {rows[-1]['wall_s']:.2f} s")
     return rows
 
 
 # ----------------------------------------------------------------------------- 3. scaling
+RADII = (0.006, 0.008, 0.010)
+
+
+def scaling_case(n: int, work: Path, duration: float = 1.0):
+    """The scaling scene for N discs as a case (and its packing file): the same file for every engine."""
+    import numpy as np
+
+    from reference_dem.case import STATE_FORMAT, case_from_dict
+    counts = [n // 3, n // 3, n - 2 * (n // 3)]
+    side = math.sqrt(sum(c * math.pi * r * r for c, r in zip(counts, RADII)) / 0.45)
+    walls = [{"name": "left", "point": [0.0, 0.0], "normal": [1.0, 0.0]},
+             {"name": "right", "point": [side, 0.0], "normal": [-1.0, 0.0]},
+             {"name": "bottom", "point": [0.0, 0.0], "normal": [0.0, 1.0]},
+             {"name": "top", "point": [0.0, side], "normal": [0.0, -1.0]}]
+    state = work / f"scale{n}_state.json"
+    if not state.exists():
+        gen = case_from_dict({"case": {"name": f"scale{n}"}, "geometry": {"thickness": 0.01},
+                              "material": {"density": 2650.0}, "walls": walls,
+                              "particles": {"generate": {"radii": list(RADII), "counts": counts, "seed": 1,
+                                                         "region": [0.0, 0.0, side, side], "gap": 0.05}},
+                              "effects": {"normal_spring": {"kn": 1e4}}, "time": {"dt": 1e-4},
+                              "stages": [{"name": "s", "duration": 1e-4}]})
+        v = np.random.default_rng(0).normal(0.0, 0.05, (n, 2))
+        p = gen.particles
+        doc = {"format": STATE_FORMAT, "case": f"scale{n}", "stage": "generated", "step": 0, "t": 0.0,
+               "particles": {"x": list(map(float, p.x)), "y": list(map(float, p.y)), "r": list(map(float, p.r)),
+                             "vx": v[:, 0].tolist(), "vy": v[:, 1].tolist(), "omega": [0.0] * n},
+               "walls": walls, "note": "crossdem bench scaling scene: RSA packing, Gaussian velocities 0.05 m/s"}
+        tmp = state.with_suffix(".tmp")
+        tmp.write_text(json.dumps(doc))
+        os.replace(tmp, state)
+    raw = {"case": {"name": f"scale{n}"}, "geometry": {"thickness": 0.01}, "material": {"density": 2650.0},
+           "particles": {"packing": str(state.resolve())}, "walls": walls,
+           "effects": {"normal_spring": {"kn": 1e4}, "tangential_spring": {"kt": 5e3, "lever": "contact_point"},
+                       "dashpots": {"beta": 5e-4}, "coulomb": {"phi_deg": 30.0}},
+           "time": {"dt": 1e-4}, "output": {"series_every": 1000000, "snapshot_every": 0},
+           "stages": [{"name": "gas", "duration": duration}]}
+    return case_from_dict(raw)
+
+
 SCALING_SCRIPT = r"""
-import json, math, resource, sys, time
-import numpy as np
-from reference_dem.case import case_from_dict
+import json, resource, sys, time
+from reference_dem.case import load_case
 from reference_dem.engine import Simulation
-N, steps = int(sys.argv[1]), int(sys.argv[2])
-radii = [0.006, 0.008, 0.010]
-counts = [N // 3, N // 3, N - 2 * (N // 3)]
-L = math.sqrt(sum(c * math.pi * r * r for c, r in zip(counts, radii)) / 0.45)
-walls = [{"name": "left", "point": [0, 0], "normal": [1, 0]}, {"name": "right", "point": [L, 0], "normal": [-1, 0]},
-         {"name": "bottom", "point": [0, 0], "normal": [0, 1]}, {"name": "top", "point": [0, L], "normal": [0, -1]}]
-case = {"case": {"name": f"scale{N}"}, "geometry": {"thickness": 0.01}, "material": {"density": 2650.0},
-        "particles": {"generate": {"radii": radii, "counts": counts, "seed": 1, "region": [0, 0, L, L], "gap": 0.05}},
-        "walls": walls,
-        "effects": {"normal_spring": {"kn": 1e4}, "tangential_spring": {"kt": 5e3, "lever": "contact_point"},
-                    "dashpots": {"beta": 5e-4}, "coulomb": {"phi_deg": 30.0}},
-        "time": {"dt": 1e-4}, "stages": [{"name": "s", "duration": 1.0}]}
-sim = Simulation(case_from_dict(case))
-sim.vel[:] = np.random.default_rng(0).normal(0.0, 0.05, sim.vel.shape)
-sim.advance(1000)
+path, steps = sys.argv[1], int(sys.argv[2])
+rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0     # the interpreter, numpy, numba
+case = load_case(path)
+sim = Simulation(case)
+sim.advance(200)
 t0 = time.perf_counter()
 sim.advance(steps)
 dt = time.perf_counter() - t0
-print(json.dumps({"N": N, "us_per_step": 1e6 * dt / steps, "ns_per_particle_step": 1e9 * dt / steps / N,
-                  "contacts": int(sim.energies()["n_contacts"]), "L": L,
-                  "maxrss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}))
+n = sim.n
+print(json.dumps({"N": n, "us_per_step": 1e6 * dt / steps, "ns_per_particle_step": 1e9 * dt / steps / n,
+                  "contacts": int(sim.energies()["n_contacts"]),
+                  "maxrss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, "base_MB": rss0}))
 """
 
 
-def scaling_rows(sizes, log=print) -> list[dict]:
+def scaling_rows(sizes, work: Path, engines=("liggghts",), log=print) -> list[dict]:
+    from adapters import ENGINES, get_adapter
+    from reference_dem.case import dump_toml
     rows = []
     for n in sizes:
+        case = scaling_case(n, work)
+        path = work / f"scale{n}.toml"
+        path.write_text(dump_toml(case.raw))
         steps = max(200, min(20000, int(2e7 / n)))
-        p = subprocess.run([sys.executable, "-c", SCALING_SCRIPT, str(n), str(steps)], capture_output=True,
-                           text=True, check=True)
+        p = subprocess.run([sys.executable, "-c", SCALING_SCRIPT, str(path), str(steps)], capture_output=True,
+                           text=True, check=True, cwd=ROOT)
         r = json.loads(p.stdout.strip().splitlines()[-1])
-        r["engine"] = "reference"
-        r["bytes_per_disc"] = r["maxrss_MB"] * 2 ** 20 / n
+        r.update(engine="reference", option="", bytes_per_disc=(r["maxrss_MB"] - r["base_MB"]) * 2 ** 20 / n)
         rows.append(r)
         log(f"  reference N = {n}: {r['ns_per_particle_step']:.1f} ns/particle-step, peak RSS {r['maxrss_MB']:.0f} MB")
+        for eng in engines:
+            if eng not in ENGINES or eng != "liggghts":
+                continue
+            ad = get_adapter(eng)
+            for opts in ({}, {"np": "2"}):
+                try:
+                    ad.profile(**opts).which()
+                except Exception:                      # noqa: BLE001
+                    continue
+                extra = max(100, int(2e6 / n))
+                times = []
+                for k in (100, 100 + extra):
+                    c = scaling_case(n, work, duration=k * 1e-4)
+                    meta = ad.run_one(c, work / f"scale{n}_{eng}{opts.get('np', '')}_{k}", case_text=dump_toml(c.raw),
+                                      **opts)
+                    times.append(meta["engine_run"]["wall_time_s"])
+                us = 1e6 * (times[1] - times[0]) / extra
+                rows.append({"engine": eng, "option": " ".join(f"{a}={b}" for a, b in opts.items()), "N": n,
+                             "us_per_step": us, "ns_per_particle_step": 1e3 * us / n})
+                log(f"  {eng} {opts} N = {n}: {rows[-1]['ns_per_particle_step']:.1f} ns/particle-step")
     return rows
+
+
+def _targets(comp, whole, scale, effects) -> list[tuple[str, str, str]]:
+    """(target, measured, met) rows of issue 9's targets."""
+    ref = next(r["us_per_step"] for r in comp if r["engine"] == "reference")
+    out = []
+    for eng, need in (("liggghts", 20.0), ("yade", 35.0)):
+        r = next((r for r in comp if r["engine"] == eng and not r.get("option") and r["us_per_step"] == r["us_per_step"]),
+                 None)
+        if r is not None:
+            ratio = r["us_per_step"] / ref
+            out.append((f"46-disc compression: reference at most 1/{need:.0f} of {eng}",
+                        f"{ref:.2f} us/step; {eng} {r['us_per_step']:.1f} us/step = {ratio:.1f}x", _yes(ratio >= need)))
+    w = {r["what"]: r["wall_s"] for r in whole}
+    lig = w.get("liggghts (engine process)")
+    if lig is not None:
+        warm = w["reference, warm cache"]
+        out.append(("whole process (warm cache) below LIGGGHTS'",
+                    f"{warm:.2f} s against {lig:.2f} s (cold cache {w['reference, cold kernel cache']:.2f} s)",
+                    _yes(warm < lig)))
+    refs = {r["N"]: r for r in scale if r["engine"] == "reference"}
+    for n, r in sorted(refs.items()):
+        lg = next((x for x in scale if x["engine"] == "liggghts" and not x["option"] and x["N"] == n), None)
+        if lg is not None and n >= 10000:
+            out.append((f"{n} discs: time per particle-step no worse than LIGGGHTS serial",
+                        f"{r['ns_per_particle_step']:.1f} against {lg['ns_per_particle_step']:.1f} ns",
+                        _yes(r["ns_per_particle_step"] <= lg["ns_per_particle_step"])))
+    if len(refs) >= 2:
+        ns = [r["ns_per_particle_step"] for r in refs.values()]
+        out.append((f"scaling within 1.5x from {min(refs)} to {max(refs)} discs",
+                    f"{max(ns) / min(ns):.2f}x ({' / '.join(f'{x:.1f}' for x in ns)} ns)", _yes(max(ns) / min(ns) <= 1.5)))
+    if 100000 in refs:
+        mb = refs[100000]["maxrss_MB"]
+        out.append(("100,000 discs within 1 GB", f"{mb:.0f} MB peak RSS of the whole process, "
+                    f"{refs[100000]['bytes_per_disc']:.0f} bytes per disc above its start", _yes(mb <= 1024)))
+    full = effects[0]["us_per_step"]
+    cheaper = all(r["us_per_step"] <= 1.02 * full for r in effects[1:])
+    out.append(("an effect left out costs nothing (every variant at most the full step's time)",
+                ", ".join(f"{r['us_per_step']:.2f}" for r in effects) + " us", _yes(cheaper)))
+    return out
+
+
+def _yes(ok: bool) -> str:
+    return "yes" if ok else "**no**"
 
 
 def run_bench(out: Path, steps: int = 20000, engines=("reference", "yade", "liggghts"),
@@ -195,31 +318,26 @@ def run_bench(out: Path, steps: int = 20000, engines=("reference", "yade", "ligg
     out.mkdir(parents=True, exist_ok=True)
     work = out / "work"
     work.mkdir(exist_ok=True)
-    machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
-    log("1. cost of each effect (46 discs at rest)")
-    effects = []
-    for label, drop in VARIANTS:
-        us, nc, eff = _time_variant(drop, steps)
-        effects.append({"variant": label, "us_per_step": us, "contacts": nc, "step_computes": "; ".join(eff)})
-        log(f"  {label:50s} {us:7.3f} us/step  ({nc} contacts)")
+    machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+               f"Python {platform.python_version()}, numba {__import__('numba').__version__}")
+    log("1. cost of each effect (46-disc compression)")
+    effects = effect_rows(work, min(steps, 15000), log)
     log("2. the 46-disc compression")
-    comp = compression_rows(work, list(engines), log)
+    comp = compression_rows(work, list(engines), log=log)
     whole = whole_process_rows(work, list(engines), log)
     log("3. scaling with N")
-    scale = scaling_rows(sizes, log)
-    report = {"machine": machine, "effects": effects, "compression": comp, "whole_process": whole, "scaling": scale}
+    scale = scaling_rows(sizes, work, [e for e in engines if e != "reference"], log)
+    targets = _targets(comp, whole, scale, effects)
+    report = {"machine": machine, "effects": effects, "compression": comp, "whole_process": whole,
+              "scaling": scale, "targets": [{"target": a, "measured": b, "met": c} for a, b, c in targets]}
     ref = next(r["us_per_step"] for r in comp if r["engine"] == "reference")
-    ratios = {f"{r['engine']} {r.get('option', '')}".strip(): r["us_per_step"] / ref for r in comp
-              if r["engine"] != "reference" and r["us_per_step"] == r["us_per_step"]}
-    report["ratios"] = ratios
-    if len(scale) >= 2:
-        ns = [r["ns_per_particle_step"] for r in scale]
-        report["scaling_spread"] = max(ns) / min(ns)
-    tmp = out / "bench.json.tmp"
-    tmp.write_text(json.dumps(report, indent=2))
-    os.replace(tmp, out / "bench.json")
-    md = [f"# crossdem bench", "", f"Machine: {machine}", "", "## 1. Cost of each effect (46 discs at rest)", "",
-          "| variant | us/step | contacts | the step computes |", "|---|---|---|---|"]
+    report["ratios"] = {f"{r['engine']} {r.get('option', '')}".strip(): r["us_per_step"] / ref for r in comp
+                        if r["engine"] != "reference" and r["us_per_step"] == r["us_per_step"]}
+    md = ["# crossdem bench", "", f"Machine: {machine}", "", "## Targets", "", "| target | measured | met |",
+          "|---|---|---|"]
+    md += [f"| {a} | {b} | {c} |" for a, b, c in targets]
+    md += ["", "## 1. Cost of each effect (46-disc compression, phi = 30 deg, from the shared initial state)", "",
+           "| variant | us/step | contacts at the end | the step computes |", "|---|---|---|---|"]
     md += [f"| {r['variant']} | {r['us_per_step']:.3f} | {r['contacts']} | {r['step_computes']} |" for r in effects]
     md += ["", "## 2. 46-disc compression (phi = 30 deg, from the shared initial state)", "",
            "| engine | option | us/step | slower than the reference by |", "|---|---|---|---|"]
@@ -227,33 +345,47 @@ def run_bench(out: Path, steps: int = 20000, engines=("reference", "yade", "ligg
            f"{r['us_per_step'] / ref:.1f}x |" for r in comp]
     md += ["", "| whole process, full compression | wall time (s) |", "|---|---|"]
     md += [f"| {r['what']} | {r['wall_s']:.2f} |" for r in whole]
-    md += ["", "## 3. Scaling (reference)", "", "| N | us/step | ns/particle-step | contacts | peak RSS (MB) | bytes/disc |",
-           "|---|---|---|---|---|---|"]
-    md += [f"| {r['N']} | {r['us_per_step']:.1f} | {r['ns_per_particle_step']:.1f} | {r['contacts']} | "
-           f"{r['maxrss_MB']:.0f} | {r['bytes_per_disc']:.0f} |" for r in scale]
-    if "scaling_spread" in report:
-        md += ["", f"Spread of the time per particle-step over N: {report['scaling_spread']:.2f}x (target 1.5x)."]
-    (out / "bench.md").write_text("\n".join(md) + "\n")
+    md += ["", "## 3. Scaling (generated gas of N discs, area fraction 0.45, every engine on the same case file)", "",
+           "| engine | option | N | us/step | ns/particle-step | contacts | peak RSS (MB) | bytes/disc above the "
+           "process before the case |",
+           "|---|---|---|---|---|---|---|---|"]
+    md += [f"| {r['engine']} | {r['option']} | {r['N']} | {r['us_per_step']:.1f} | {r['ns_per_particle_step']:.1f} | "
+           f"{r.get('contacts', '')} | {r['maxrss_MB']:.0f} | {r['bytes_per_disc']:.0f} |" if "maxrss_MB" in r else
+           f"| {r['engine']} | {r['option']} | {r['N']} | {r['us_per_step']:.1f} | {r['ns_per_particle_step']:.1f} "
+           f"| | | |" for r in scale]
+    tmp = out / "bench.json.tmp"
+    tmp.write_text(json.dumps(report, indent=2))
     _plot(scale, comp, out / "bench_scaling.png")
+    (out / "bench.md").write_text("\n".join(md) + "\n")
+    os.replace(tmp, out / "bench.json")
     log(f"report: {out / 'bench.md'}")
     return report
 
 
 def _plot(scale, comp, path: Path):
-    if not scale:
-        return
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.loglog([r["N"] for r in scale], [r["us_per_step"] for r in scale], "o-", color="k", label="reference")
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    series = {}
+    for r in scale:
+        series.setdefault(f"{r['engine']} {r['option']}".strip(), []).append((r["N"], r["us_per_step"]))
+    styles = {"reference": ("o-", "k"), "liggghts": ("s-", "tab:blue"), "liggghts np=2": ("s--", "tab:cyan")}
+    for name, pts in series.items():
+        pts.sort()
+        st, col = styles.get(name, ("^-", None))
+        ax.loglog([p[0] for p in pts], [p[1] for p in pts], st, color=col, label=f"{name} (gas scene)")
     for r in comp:
-        if r["engine"] != "reference" and r["us_per_step"] == r["us_per_step"]:
-            ax.loglog([46], [r["us_per_step"]], "s", label=f"{r['engine']} {r.get('option', '')} (46 discs)")
-    ax.loglog([46], [next(r["us_per_step"] for r in comp if r["engine"] == "reference")], "o", color="k")
+        if r["us_per_step"] == r["us_per_step"]:
+            ax.loglog([46], [r["us_per_step"]], "D", label=f"{r['engine']} {r.get('option', '')} (46-disc compression)")
+    if series.get("reference"):
+        n0, t0 = sorted(series["reference"])[0]
+        ns = [n0, max(p[0] for p in series["reference"])]
+        ax.loglog(ns, [t0 * x / n0 for x in ns], ":", color="grey", label="linear in N")
     ax.set_xlabel("number of discs N")
     ax.set_ylabel("time per step (us)")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
+    ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -178,7 +178,9 @@ def step_source(pl: Plan) -> str:
 
     # Row i of the list: disc i's values are read once, and what the row adds to disc i is summed in
     # locals and stored once after the row (j > i in every pair, so no pair of the row writes disc i).
-    row_head = ["xi = pos[i, 0]", "yi = pos[i, 1]", "ri = rad[i]", "vxi = vel[i, 0]", "vyi = vel[i, 1]",
+    row_head = ["if start[i + 1] == start[i]:                    # no neighbour: nothing to read or add",
+                "    continue",
+                "xi = pos[i, 0]", "yi = pos[i, 1]", "ri = rad[i]", "vxi = vel[i, 0]", "vyi = vel[i, 1]",
                 "fxi = 0.0", "fyi = 0.0"]
     row_tail = ["force[i, 0] += fxi", "force[i, 1] += fyi"]
     if tang:

@@ -170,6 +170,10 @@ class Simulation:
         build_wall_candidates(self.pos, self.rad, self.case.skin, self.wpoint, self.wnormal, self.wref, self.whist,
                               self.wcand, self.wcount, self.p[asm.P_KN], self.p[asm.P_KT], self.acc)
 
+    def set_wall_motions(self, motions) -> None:
+        """Use these wall motions (name -> WallMotion, e.g. a stage's ``walls``) from now on, as a stage does."""
+        self._set_motions(motions)
+
     def _set_motions(self, motions):
         """Wall motions for a stage: prescribed velocities set, servo walls listed, the step re-assembled."""
         names = [w.name for w in self.case.walls]

@@ -1,0 +1,109 @@
+"""crossdem bench: what it times is what it says it times (no timing is asserted: times are not
+deterministic; the targets are read in the report)."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from crossdem import bench
+from reference_dem.case import case_from_dict, load_case
+from reference_dem.engine import Simulation
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    return tmp_path_factory.mktemp("bench")
+
+
+def test_compression_is_timed_with_the_stage_walls(work):
+    case = bench._compression_case(work)
+    sim = Simulation(case)
+    assert not sim.plan.servo_walls                 # the case's own walls are fixed ...
+    us, sim = bench._time_steps(case, 50, repeats=1)
+    assert sim.plan.servo_walls and sim.plan.moving_walls    # ... the timed step has the stage's
+    assert us > 0.0
+
+
+@pytest.mark.parametrize("label, drop", bench.VARIANTS)
+def test_each_variant_removes_exactly_its_effect(work, label, drop):
+    base = bench._compression_case(work)
+    case = case_from_dict(bench._without(dict(base.raw), drop))
+    sim = Simulation(case)
+    sim.set_wall_motions(case.stages[0].walls)
+    full = Simulation(base)
+    full.set_wall_motions(base.stages[0].walls)
+    computes, everything = set(sim.plan.effects()), set(full.plan.effects())
+    if drop == ["coulomb"]:
+        # no slip law: the walls' tangential springs (frictionless only through wall_phi_deg = 0) are unlimited too
+        assert computes - everything == {"wall tangential force"}
+        computes -= {"wall tangential force"}
+    assert computes <= everything
+    gone = everything - computes
+    if not drop:
+        assert not gone
+    if "gravity" in drop:
+        assert "gravity" in gone and "- g" not in sim.kernel.SOURCE
+    if "dashpots" in drop:
+        assert "dashpots" in gone and "cn * vn" not in sim.kernel.SOURCE
+    if "coulomb" in drop:
+        assert "coulomb" in gone
+    if "servo" in drop:
+        assert "servo walls" in gone and "wall motion" in computes
+    if "motion" in drop:
+        assert {"servo walls", "wall motion"} <= gone
+
+
+def test_scaling_case_is_one_file_for_every_engine(work):
+    a = bench.scaling_case(300, work)
+    b = bench.scaling_case(300, work, duration=0.01)
+    assert a.particles.n == 300
+    assert (a.particles.x == b.particles.x).all() and (a.particles.vx == b.particles.vx).all()
+    assert abs(float((a.particles.vx ** 2).mean()) ** 0.5 - 0.05) < 0.01      # the gas's 0.05 m/s
+    assert "gravity" not in a.effects and len(a.walls) == 4
+
+
+def test_targets_table_reads_the_measurements():
+    comp = [{"engine": "reference", "us_per_step": 1.0}, {"engine": "liggghts", "option": "", "us_per_step": 25.0},
+            {"engine": "yade", "option": "", "us_per_step": 30.0}]
+    whole = [{"what": "reference, cold kernel cache", "wall_s": 6.0}, {"what": "reference, warm cache", "wall_s": 0.7},
+             {"what": "liggghts (engine process)", "wall_s": 1.3}]
+    scale = [{"engine": "reference", "option": "", "N": 1000, "ns_per_particle_step": 10.0, "maxrss_MB": 200.0,
+              "bytes_per_disc": 100.0},
+             {"engine": "reference", "option": "", "N": 100000, "ns_per_particle_step": 16.0, "maxrss_MB": 300.0,
+              "bytes_per_disc": 1000.0},
+             {"engine": "liggghts", "option": "", "N": 100000, "ns_per_particle_step": 40.0}]
+    effects = [{"us_per_step": 1.0}, {"us_per_step": 0.9}]
+    rows = {t: met for t, _, met in bench._targets(comp, whole, scale, effects)}
+    assert rows["46-disc compression: reference at most 1/20 of liggghts"] == "yes"
+    assert rows["46-disc compression: reference at most 1/35 of yade"] == "**no**"
+    assert rows["whole process (warm cache) below LIGGGHTS'"] == "yes"
+    assert rows["100000 discs: time per particle-step no worse than LIGGGHTS serial"] == "yes"
+    assert rows["scaling within 1.5x from 1000 to 100000 discs"] == "**no**"        # 1.6x
+    assert rows["100,000 discs within 1 GB"] == "yes"
+
+
+def test_bench_writes_its_report(tmp_path):
+    rep = bench.run_bench(tmp_path, steps=200, engines=("reference",), sizes=(300, 600), log=lambda *a: None)
+    md = (tmp_path / "bench.md").read_text()
+    assert "## Targets" in md and "without servo walls" in md and "| reference |  | 600 |" in md
+    assert (tmp_path / "bench_scaling.png").stat().st_size > 1000
+    assert json.loads((tmp_path / "bench.json").read_text())["machine"] == rep["machine"]
+    assert {r["N"] for r in rep["scaling"]} == {300, 600}
+    assert len(rep["effects"]) == len(bench.VARIANTS)
+    assert load_case(tmp_path / "work" / "scale300.toml").particles.n == 300
+
+
+def test_liggghts_scaling_rows_run_the_same_case(tmp_path):
+    from conftest import require
+    require("liggghts")
+    rows = bench.scaling_rows([300], tmp_path, engines=("liggghts",), log=lambda *a: None)
+    got = {(r["engine"], r["option"]) for r in rows}
+    assert ("reference", "") in got and ("liggghts", "") in got
+    for r in rows:
+        assert r["N"] == 300 and r["ns_per_particle_step"] == r["ns_per_particle_step"]
+    runs = sorted(tmp_path.glob("scale300_liggghts_*/meta.json"))
+    assert len(runs) == 2                             # two run lengths: start-up cancels in the difference
+    for m in runs:
+        meta = json.loads(m.read_text())
+        assert meta["status"] == "complete" and meta["n_particles"] == 300
