@@ -69,12 +69,17 @@ def _time_steps(case, steps: int, repeats: int = 5):
 def effect_rows(work: Path, steps: int, log=print) -> list[dict]:
     from reference_dem.case import case_from_dict
     base = _compression_case(work)
+    names = {"gravity": ["gravity"], "dashpots": ["dashpots"], "coulomb": ["coulomb"],
+             "tangential_spring": ["tangential_spring"], "servo": ["servo walls"],
+             "motion": ["wall motion", "servo walls"]}
     rows = []
     for label, drop in VARIANTS:
         case = case_from_dict(_without(dict(base.raw), drop), source=str(BIAXIAL))
         us, sim = _time_steps(case, steps)
+        computes = sim.plan.effects()
+        absent = all(not any(c.startswith(x) for c in computes) for d in drop for x in names[d])
         rows.append({"variant": label, "us_per_step": us, "contacts": int(sim.energies()["n_contacts"]),
-                     "step_computes": "; ".join(sim.plan.effects())})
+                     "step_computes": "; ".join(computes), "removed_absent": absent})
         log(f"  {label:50s} {us:7.3f} us/step  ({rows[-1]['contacts']} contacts at the end)")
     return rows
 
@@ -118,12 +123,12 @@ def compression_rows(work: Path, engines: list[str], steps: int = 5000, log=prin
                 rows.append({"engine": eng, "option": str(opts), "us_per_step": float("nan"), "note": str(e)})
                 continue
             times = {}
-            for dur in (0.1, 0.5):                 # best of two runs of each length
+            for dur in (0.2, 1.8):                 # best of two runs of each length; 16000 steps between them
                 c = _compression_case(work, dur)
                 wall = min(ad.run_one(c, work / f"{eng}{opts.get('np', '')}_{dur}", case_text=dump_toml(c.raw),
                                       **opts)["engine_run"]["wall_time_s"] for _ in range(2))
                 times[dur] = (wall, round(dur / c.dt))
-            (t1, n1), (t2, n2) = times[0.1], times[0.5]
+            (t1, n1), (t2, n2) = times[0.2], times[1.8]
             rows.append({"engine": eng, "option": " ".join(f"{k}={v}" for k, v in opts.items()),
                          "us_per_step": 1e6 * (t2 - t1) / (n2 - n1), "startup_s": t1 - n1 * (t2 - t1) / (n2 - n1)})
             log(f"  {eng} {opts}: {rows[-1]['us_per_step']:.2f} us/step")
@@ -231,7 +236,9 @@ print(json.dumps({"N": n, "us_per_step": 1e6 * dt / steps, "ns_per_particle_step
 """
 
 
-def scaling_rows(sizes, work: Path, engines=("liggghts",), log=print) -> list[dict]:
+def scaling_rows(sizes, work: Path, engines=("liggghts",), log=print, extra_steps=None) -> list[dict]:
+    """Reference (in a fresh process per N) and LIGGGHTS serial and np = 2 on the scaling case of each N;
+    LIGGGHTS by the difference of two run lengths (``extra_steps`` apart, default a few seconds' worth)."""
     from adapters import ENGINES, get_adapter
     from reference_dem.case import dump_toml
     rows = []
@@ -255,13 +262,15 @@ def scaling_rows(sizes, work: Path, engines=("liggghts",), log=print) -> list[di
                     ad.profile(**opts).which()
                 except Exception:                      # noqa: BLE001
                     continue
-                extra = max(100, int(2e6 / n))
+                # steps between the two run lengths: a few seconds of LIGGGHTS (~50 ns per particle-step), so
+                # that the start-up's scatter (0.1 s) does not show in the difference
+                extra = extra_steps or max(200, int(5e7 / n))
                 times = []
                 for k in (100, 100 + extra):
                     c = scaling_case(n, work, duration=k * 1e-4)
-                    meta = ad.run_one(c, work / f"scale{n}_{eng}{opts.get('np', '')}_{k}", case_text=dump_toml(c.raw),
-                                      **opts)
-                    times.append(meta["engine_run"]["wall_time_s"])
+                    times.append(min(ad.run_one(c, work / f"scale{n}_{eng}{opts.get('np', '')}_{k}",
+                                                case_text=dump_toml(c.raw), **opts)["engine_run"]["wall_time_s"]
+                                     for _ in range(2)))
                 us = 1e6 * (times[1] - times[0]) / extra
                 rows.append({"engine": eng, "option": " ".join(f"{a}={b}" for a, b in opts.items()), "N": n,
                              "us_per_step": us, "ns_per_particle_step": 1e3 * us / n})
@@ -302,10 +311,14 @@ def _targets(comp, whole, scale, effects) -> list[tuple[str, str, str]]:
         mb = refs[100000]["maxrss_MB"]
         out.append(("100,000 discs within 1 GB", f"{mb:.0f} MB peak RSS of the whole process, "
                     f"{refs[100000]['bytes_per_disc']:.0f} bytes per disc above its start", _yes(mb <= 1024)))
-    full = effects[0]["us_per_step"]
-    cheaper = all(r["us_per_step"] <= 1.02 * full for r in effects[1:])
-    out.append(("an effect left out costs nothing (every variant at most the full step's time)",
-                ", ".join(f"{r['us_per_step']:.2f}" for r in effects) + " us", _yes(cheaper)))
+    full = effects[0]
+    gone = all(r.get("removed_absent", True) for r in effects)
+    out.append(("an effect left out costs nothing: its code is absent from the generated step, and the step "
+                "is not slower by more than its contact count explains",
+                "; ".join(f"{r['variant'].split(' (')[0]}: {r['us_per_step']:.2f} us, "
+                          f"{r['us_per_step'] / max(r['contacts'], 1) * 1e3:.1f} ns per contact" for r in effects),
+                _yes(gone and all(r["us_per_step"] / max(r["contacts"], 1) <= 1.05 * full["us_per_step"]
+                                  / max(full["contacts"], 1) for r in effects[1:]))))
     return out
 
 

@@ -344,7 +344,9 @@ from reference_dem.assemble import (P_DT, P_G, P_KN, P_KT, P_CN, P_CT, P_TANPHI,
                                     H_OUT_FT, H_OUT_OV)
 
 
-@njit(cache=True, error_model="numpy")
+# fastmath={"contract"}: a * b + c may be one fused multiply-add (one rounding instead of two; 15 % of
+# the step). No other fast-math flag: NaN and Inf keep their meaning, so a blow-up is still detected.
+@njit(cache=True, error_model="numpy", fastmath={{"contract"}})
 def forces(p, pos, vel, omega, force, torque, rad, start, nbr, hist, wpoint, wnormal, wvel, wforce, whist, acc,
            fdamp, tdamp, wdamp, wcand, wcount):
     """F(n+1) and torques at x(n+1) with v(n+1/2); wforce is the force of the discs on each wall."""
@@ -355,7 +357,7 @@ def forces(p, pos, vel, omega, force, torque, rad, start, nbr, hist, wpoint, wno
 {_ind(body, 4)}
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath={{"contract"}})
 def run_chunk(nsteps, p, pos, vel, theta, omega, force, torque, rad, inv_m, inv_I,
               start, nbr, hist, start2, nbr2, hist2, cell_head, cell_next, ref_pos, info,
               wpoint, wnormal, wvel, wvel_prev, wforce, whist, moving, servo, starget, sgain, svmax, sscale, acc,

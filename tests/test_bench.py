@@ -73,7 +73,8 @@ def test_targets_table_reads_the_measurements():
              {"engine": "reference", "option": "", "N": 100000, "ns_per_particle_step": 16.0, "maxrss_MB": 300.0,
               "bytes_per_disc": 1000.0},
              {"engine": "liggghts", "option": "", "N": 100000, "ns_per_particle_step": 40.0}]
-    effects = [{"us_per_step": 1.0}, {"us_per_step": 0.9}]
+    effects = [{"variant": "all", "us_per_step": 1.0, "contacts": 100},
+               {"variant": "without x (y)", "us_per_step": 0.9, "contacts": 100, "removed_absent": True}]
     rows = {t: met for t, _, met in bench._targets(comp, whole, scale, effects)}
     assert rows["46-disc compression: reference at most 1/20 of liggghts"] == "yes"
     assert rows["46-disc compression: reference at most 1/35 of yade"] == "**no**"
@@ -81,6 +82,9 @@ def test_targets_table_reads_the_measurements():
     assert rows["100000 discs: time per particle-step no worse than LIGGGHTS serial"] == "yes"
     assert rows["scaling within 1.5x from 1000 to 100000 discs"] == "**no**"        # 1.6x
     assert rows["100,000 discs within 1 GB"] == "yes"
+    assert [met for t, _, met in bench._targets(comp, whole, scale, effects) if t.startswith("an effect")] == ["yes"]
+    effects[1]["removed_absent"] = False
+    assert [met for t, _, met in bench._targets(comp, whole, scale, effects) if t.startswith("an effect")] == ["**no**"]
 
 
 def test_bench_writes_its_report(tmp_path):
@@ -91,13 +95,14 @@ def test_bench_writes_its_report(tmp_path):
     assert json.loads((tmp_path / "bench.json").read_text())["machine"] == rep["machine"]
     assert {r["N"] for r in rep["scaling"]} == {300, 600}
     assert len(rep["effects"]) == len(bench.VARIANTS)
+    assert all(r["removed_absent"] for r in rep["effects"])
     assert load_case(tmp_path / "work" / "scale300.toml").particles.n == 300
 
 
 def test_liggghts_scaling_rows_run_the_same_case(tmp_path):
     from conftest import require
     require("liggghts")
-    rows = bench.scaling_rows([300], tmp_path, engines=("liggghts",), log=lambda *a: None)
+    rows = bench.scaling_rows([300], tmp_path, engines=("liggghts",), log=lambda *a: None, extra_steps=2000)
     got = {(r["engine"], r["option"]) for r in rows}
     assert ("reference", "") in got and ("liggghts", "") in got
     for r in rows:
