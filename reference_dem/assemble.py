@@ -176,37 +176,24 @@ def step_source(pl: Plan) -> str:
     tang = pl.tangential
     wtang = pl.tangential and pl.wall_tangential
 
-    # Row i of the list: disc i's values are read once, and what the row adds to disc i is summed in
-    # locals and stored once after the row (j > i in every pair, so no pair of the row writes disc i).
-    row_head = ["if start[i + 1] == start[i]:                    # no neighbour: nothing to read or add",
-                "    continue",
-                "xi = pos[i, 0]", "yi = pos[i, 1]", "ri = rad[i]", "vxi = vel[i, 0]", "vyi = vel[i, 1]",
-                "fxi = 0.0", "fyi = 0.0"]
-    row_tail = ["force[i, 0] += fxi", "force[i, 1] += fyi"]
-    if tang:
-        row_head += ["wi = omega[i]", "ti = 0.0"]
-        row_tail += ["torque[i] += ti"]
-    if pl.dashpots:
-        row_head += ["dxi = 0.0", "dyi = 0.0"]
-        row_tail += ["fdamp[i, 0] += dxi", "fdamp[i, 1] += dyi"]
-        if tang:
-            row_head += ["dti = 0.0"]
-            row_tail += ["tdamp[i] += dti"]
+    # One pass over the pairs of the Verlet list (pair h joins pair_i[h] < nbr[h]), not row by row: the
+    # loop has no branch on how many neighbours a disc has, so the processor can keep loads in flight
+    # (at 10^5 discs in a gas, half the time of a row-by-row loop).
     pair = [_separation_guard(_separation_block(pl, False)),
             "nx = dx / dist", "ny = dy / dist",
-            "vrx = vxi - vel[j, 0]", "vry = vyi - vel[j, 1]"]
+            "vrx = vel[i, 0] - vel[j, 0]", "vry = vel[i, 1] - vel[j, 1]"]
     if tang:
         pair += [f"ci = {_lever(pl, 'ri')}", f"cj = {_lever(pl, 'rj')}",
-                 "wsum = wi * ci + omega[j] * cj"]
+                 "wsum = omega[i] * ci + omega[j] * cj"]
     pair += [_contact_block(pl, False),
-             "fxi -= fx", "fyi -= fy", "force[j, 0] += fx", "force[j, 1] += fy"]
+             "force[i, 0] -= fx", "force[i, 1] -= fy", "force[j, 0] += fx", "force[j, 1] += fy"]
     if tang:
-        pair += ["ti -= ci * ft                                  # eq. (6)", "torque[j] -= cj * ft"]
+        pair += ["torque[i] -= ci * ft                           # eq. (6)", "torque[j] -= cj * ft"]
     if pl.dashpots:   # the dashpot share of the force, for the energy account (paired with v(n) at the kick)
         pair += ["dfx = fdn * nx - fdt * ny", "dfy = fdn * ny + fdt * nx",
-                 "dxi -= dfx", "dyi -= dfy", "fdamp[j, 0] += dfx", "fdamp[j, 1] += dfy"]
+                 "fdamp[i, 0] -= dfx", "fdamp[i, 1] -= dfy", "fdamp[j, 0] += dfx", "fdamp[j, 1] += dfy"]
         if tang:
-            pair += ["dti -= ci * fdt", "tdamp[j] -= cj * fdt"]
+            pair += ["tdamp[i] -= ci * fdt", "tdamp[j] -= cj * fdt"]
 
     wall = [_separation_guard(_separation_block(pl, True)),
             "nx = -wnormal[w, 0]", "ny = -wnormal[w, 1]",
@@ -303,17 +290,16 @@ def step_source(pl: Plan) -> str:
     body = "\n".join([
         "# disc-disc contacts from the Verlet list; n from i to j. Indices read from arrays are made unsigned",
         "# so that numba does not emit its negative-index wrap-around on every access (10 % of the loop).",
-        "for i in range(n):",
-        _ind("\n".join(row_head), 4),
-        "    for h in range(np.uint64(start[i]), np.uint64(start[i + 1])):",
-        "        j = np.uint64(nbr[h])",
-        "        dx = pos[j, 0] - xi",
-        "        dy = pos[j, 1] - yi",
-        "        dist = np.sqrt(dx * dx + dy * dy)",
-        "        rj = rad[j]",
-        "        delta = ri + rj - dist",
-        _ind("\n".join(pair), 8),
-        _ind("\n".join(row_tail), 4),
+        "for h in range(np.uint64(start[n])):",
+        "    i = np.uint64(pair_i[h])",
+        "    j = np.uint64(nbr[h])",
+        "    dx = pos[j, 0] - pos[i, 0]",
+        "    dy = pos[j, 1] - pos[i, 1]",
+        "    dist = np.sqrt(dx * dx + dy * dy)",
+        "    ri = rad[i]",
+        "    rj = rad[j]",
+        "    delta = ri + rj - dist",
+        _ind("\n".join(pair), 4),
         "# disc-wall contacts, over the candidates within r + skin: i = disc, j = wall, n from the disc to the wall",
         "for c in range(wcount[0]):",
         "    i = np.uint64(wcand[c, 0])",
@@ -344,11 +330,12 @@ from reference_dem.assemble import (P_DT, P_G, P_KN, P_KT, P_CN, P_CT, P_TANPHI,
                                     H_OUT_FT, H_OUT_OV)
 
 
-# fastmath={"contract"}: a * b + c may be one fused multiply-add (one rounding instead of two; 15 % of
-# the step). No other fast-math flag: NaN and Inf keep their meaning, so a blow-up is still detected.
-@njit(cache=True, error_model="numpy", fastmath={{"contract"}})
-def forces(p, pos, vel, omega, force, torque, rad, start, nbr, hist, wpoint, wnormal, wvel, wforce, whist, acc,
-           fdamp, tdamp, wdamp, wcand, wcount):
+# No fast-math: with fused multiply-adds (fastmath={{"contract"}}) the step is 15 % faster, but the
+# reference then rounds differently from LIGGGHTS and YADE, and the same-start comparison of a dense
+# packing drifts apart 100 times sooner (6e-8 m instead of 6e-10 m after 0.05 s of the compression).
+@njit(cache=True, error_model="numpy")
+def forces(p, pos, vel, omega, force, torque, rad, start, nbr, pair_i, hist, wpoint, wnormal, wvel, wforce, whist,
+           acc, fdamp, tdamp, wdamp, wcand, wcount):
     """F(n+1) and torques at x(n+1) with v(n+1/2); wforce is the force of the discs on each wall."""
     n = pos.shape[0]
     nw = wpoint.shape[0]
@@ -357,9 +344,9 @@ def forces(p, pos, vel, omega, force, torque, rad, start, nbr, hist, wpoint, wno
 {_ind(body, 4)}
 
 
-@njit(cache=True, error_model="numpy", fastmath={{"contract"}})
+@njit(cache=True, error_model="numpy")
 def run_chunk(nsteps, p, pos, vel, theta, omega, force, torque, rad, inv_m, inv_I,
-              start, nbr, hist, start2, nbr2, hist2, cell_head, cell_next, ref_pos, info,
+              start, nbr, pair_i, hist, start2, nbr2, hist2, cell_head, cell_next, ref_pos, info,
               wpoint, wnormal, wvel, wvel_prev, wforce, whist, moving, servo, starget, sgain, svmax, sscale, acc,
               fdamp, tdamp, wdamp, wcand, wcount, wref):
     """Advance up to nsteps steps. Returns the number of whole steps done; info[INFO_STATUS] says why it stopped.
@@ -381,7 +368,7 @@ def run_chunk(nsteps, p, pos, vel, theta, omega, force, torque, rad, inv_m, inv_
             info[INFO_STATUS] = STATUS_NONFINITE
             return step
         if {rebuild}:
-            if not build_verlet(pos, rad, p[P_SKIN], start, nbr, hist, start2, nbr2, hist2,
+            if not build_verlet(pos, rad, p[P_SKIN], start, nbr, pair_i, hist, start2, nbr2, hist2,
                                 cell_head, cell_next, ref_pos, info):
                 return step
             build_wall_candidates(pos, rad, p[P_SKIN], wpoint, wnormal, wref, whist, wcand, wcount, p[P_KN],

@@ -137,14 +137,16 @@ class Simulation:
 
     def _alloc_lists(self, pairs: int, cells: int, keep: bool = False):
         n = self.n
-        old = (self.start, self.nbr, self.hist) if keep else None
+        old = (self.start, self.nbr, self.hist, self.pair_i) if keep else None
         self.start = np.zeros(n + 1, dtype=np.int64)
         self.nbr = np.zeros(pairs, dtype=np.int64)
+        self.pair_i = np.zeros(pairs, dtype=np.int64)
         self.hist = np.zeros((pairs, asm.N_HIST))
         if old is not None:
             self.start[:] = old[0]
             m = old[0][-1]
             self.nbr[:m] = old[1][:m]
+            self.pair_i[:m] = old[3][:m]
             self.hist[:m] = old[2][:m]
         self.start2 = np.zeros(n + 1, dtype=np.int64)
         self.nbr2 = np.zeros(pairs, dtype=np.int64)
@@ -153,8 +155,8 @@ class Simulation:
         self.cell_next = np.zeros(n, dtype=np.int64)
 
     def _rebuild(self, at_step: int | None = None):
-        while not build_verlet(self.pos, self.rad, self.case.skin, self.start, self.nbr, self.hist, self.start2,
-                               self.nbr2, self.hist2, self.cell_head, self.cell_next, self.ref_pos, self.info):
+        while not build_verlet(self.pos, self.rad, self.case.skin, self.start, self.nbr, self.pair_i, self.hist,
+                               self.start2, self.nbr2, self.hist2, self.cell_head, self.cell_next, self.ref_pos, self.info):
             if self.info[INFO_STATUS] == STATUS_NONFINITE:
                 raise EngineFailedError(f"non-finite position at step {self.step} while building the neighbour list")
             pairs = max(self.nbr.shape[0], int(1.5 * self.info[INFO_NEED_PAIRS]) + 16)
@@ -204,7 +206,7 @@ class Simulation:
 
     def _forces(self):
         self.kernel.forces(self.p, self.pos, self.vel, self.omega, self.force, self.torque, self.rad, self.start,
-                           self.nbr, self.hist, self.wpoint, self.wnormal, self.wvel, self.wforce, self.whist,
+                           self.nbr, self.pair_i, self.hist, self.wpoint, self.wnormal, self.wvel, self.wforce, self.whist,
                            self.acc, self.fdamp, self.tdamp, self.wdamp, self.wcand, self.wcount)
 
     def _start_half_step(self):
@@ -238,7 +240,7 @@ class Simulation:
     def _call_chunk(self, nsteps: int) -> int:
         return self.kernel.run_chunk(
             nsteps, self.p, self.pos, self.vel, self.theta, self.omega, self.force, self.torque, self.rad,
-            self.inv_m, self.inv_I, self.start, self.nbr, self.hist, self.start2, self.nbr2, self.hist2,
+            self.inv_m, self.inv_I, self.start, self.nbr, self.pair_i, self.hist, self.start2, self.nbr2, self.hist2,
             self.cell_head, self.cell_next, self.ref_pos, self.info, self.wpoint, self.wnormal, self.wvel,
             self.wvel_prev, self.wforce, self.whist, self.moving, self.servo, self.starget, self.sgain,
             self.svmax, self.sscale, self.acc, self.fdamp, self.tdamp, self.wdamp, self.wcand, self.wcount,

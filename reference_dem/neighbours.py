@@ -1,7 +1,7 @@
 """Neighbour search: a Verlet list with skin, built with a cell list (O(N)).
 
 Pairs (i < j) whose centre distance is below r_i + r_j + skin are listed in CSR form
-(``start[i] .. start[i+1]`` index ``nbr``), with j sorted inside each row so that a rebuild can
+(``start[i] .. start[i+1]`` index ``nbr``; ``pair_i[h]`` is the i of pair h), with j sorted inside each row so that a rebuild can
 carry each pair's contact history (``hist`` rows) over by a linear merge. The list is rebuilt
 when any disc has moved more than skin/2 since the last build (then no contact can be missed).
 All arrays are preallocated; a build that needs more room reports it instead of allocating.
@@ -32,7 +32,7 @@ def needs_rebuild(pos, ref_pos, half_skin):
 
 
 @njit(cache=True, error_model="numpy")
-def build_verlet(pos, rad, skin, start, nbr, hist, start2, nbr2, hist2, cell_head, cell_next, ref_pos, info):
+def build_verlet(pos, rad, skin, start, nbr, pair_i, hist, start2, nbr2, hist2, cell_head, cell_next, ref_pos, info):
     """Rebuild the list in place. Returns True on success; False (info says what size is needed) otherwise."""
     n = pos.shape[0]
     rmax = 0.0
@@ -108,6 +108,9 @@ def build_verlet(pos, rad, skin, start, nbr, hist, start2, nbr2, hist2, cell_hea
                     hist2[k, c] = 0.0
     for i in range(n + 1):
         start[i] = start2[i]
+    for i in range(n):
+        for k in range(start2[i], start2[i + 1]):
+            pair_i[k] = i
     for k in range(count):
         nbr[k] = nbr2[k]
         for c in range(ncol):
