@@ -52,30 +52,34 @@ VARIANTS = [
 ]
 
 
-def _time_steps(case, steps: int, repeats: int = 5):
-    """Best time per step (us) over repeats, each from the case's start with the first stage's walls."""
+def _time_steps(case, steps: int):
+    """Time per step (us) of one run of ``steps`` steps from the case's start with its first stage's walls."""
     from reference_dem.engine import Simulation
-    best, sim = float("inf"), None
-    for _ in range(repeats):
-        sim = Simulation(case)
-        sim.set_wall_motions(case.stages[0].walls)
-        sim.advance(100)
-        t0 = time.perf_counter()
-        sim.advance(steps)
-        best = min(best, time.perf_counter() - t0)
-    return 1e6 * best / steps, sim
+    sim = Simulation(case)
+    sim.set_wall_motions(case.stages[0].walls)
+    sim.advance(100)
+    t0 = time.perf_counter()
+    sim.advance(steps)
+    return 1e6 * (time.perf_counter() - t0) / steps, sim
 
 
-def effect_rows(work: Path, steps: int, log=print) -> list[dict]:
+def effect_rows(work: Path, steps: int, repeats: int = 7, log=print) -> list[dict]:
+    """Every variant timed ``repeats`` times, round-robin (so that a busy moment of the machine does not
+    fall on one variant only), best of the repeats."""
     from reference_dem.case import case_from_dict
     base = _compression_case(work)
     names = {"gravity": ["gravity"], "dashpots": ["dashpots"], "coulomb": ["coulomb"],
              "tangential_spring": ["tangential_spring"], "servo": ["servo walls"],
              "motion": ["wall motion", "servo walls"]}
+    cases = [case_from_dict(_without(dict(base.raw), drop), source=str(BIAXIAL)) for _, drop in VARIANTS]
+    best = [float("inf")] * len(cases)
+    sims = [None] * len(cases)
+    for _ in range(repeats):
+        for k, case in enumerate(cases):
+            us, sims[k] = _time_steps(case, steps)
+            best[k] = min(best[k], us)
     rows = []
-    for label, drop in VARIANTS:
-        case = case_from_dict(_without(dict(base.raw), drop), source=str(BIAXIAL))
-        us, sim = _time_steps(case, steps)
+    for (label, drop), us, sim in zip(VARIANTS, best, sims):
         computes = sim.plan.effects()
         absent = all(not any(c.startswith(x) for c in computes) for d in drop for x in names[d])
         rows.append({"variant": label, "us_per_step": us, "contacts": int(sim.energies()["n_contacts"]),
@@ -104,14 +108,19 @@ def _compression_case(work: Path, duration: float | None = None):
     return case_from_dict(raw, source=str(BIAXIAL))
 
 
-def compression_rows(work: Path, engines: list[str], steps: int = 5000, log=print) -> list[dict]:
+def compression_rows(work: Path, engines: list[str], steps: int = 5000, log=print, best_so_far=float("inf")) -> list[dict]:
+    """Time per step of each engine on the compression. The reference is timed again between the external
+    engines' runs, and its row is the best of all its timings (``best_so_far``: those of section 1)."""
     from adapters import ENGINES, get_adapter
     from reference_dem.case import dump_toml
-    rows = []
     case = _compression_case(work)
-    us, _ = _time_steps(case, steps)
-    rows.append({"engine": "reference", "option": "", "us_per_step": us})
-    log(f"  reference: {us:.3f} us/step")
+    ref = [best_so_far]
+
+    def time_ref():
+        ref.append(min(_time_steps(case, steps)[0] for _ in range(3)))
+
+    time_ref()
+    rows = [{"engine": "reference", "option": "", "us_per_step": min(ref)}]
     for eng in engines:
         if eng == "reference" or eng not in ENGINES:
             continue
@@ -132,6 +141,9 @@ def compression_rows(work: Path, engines: list[str], steps: int = 5000, log=prin
             rows.append({"engine": eng, "option": " ".join(f"{k}={v}" for k, v in opts.items()),
                          "us_per_step": 1e6 * (t2 - t1) / (n2 - n1), "startup_s": t1 - n1 * (t2 - t1) / (n2 - n1)})
             log(f"  {eng} {opts}: {rows[-1]['us_per_step']:.2f} us/step")
+            time_ref()
+    rows[0]["us_per_step"] = min(ref)
+    log(f"  reference: {min(ref):.3f} us/step (best of {3 * (len(ref) - 1)} runs here and section 1's best)")
     return rows
 
 
@@ -247,9 +259,12 @@ def scaling_rows(sizes, work: Path, engines=("liggghts",), log=print, extra_step
         path = work / f"scale{n}.toml"
         path.write_text(dump_toml(case.raw))
         steps = max(200, min(20000, int(2e7 / n)))
-        p = subprocess.run([sys.executable, "-c", SCALING_SCRIPT, str(path), str(steps)], capture_output=True,
-                           text=True, check=True, cwd=ROOT)
-        r = json.loads(p.stdout.strip().splitlines()[-1])
+        runs = []
+        for _ in range(3):                         # best of three fresh processes
+            p = subprocess.run([sys.executable, "-c", SCALING_SCRIPT, str(path), str(steps)], capture_output=True,
+                               text=True, check=True, cwd=ROOT)
+            runs.append(json.loads(p.stdout.strip().splitlines()[-1]))
+        r = min(runs, key=lambda x: x["ns_per_particle_step"])
         r.update(engine="reference", option="", bytes_per_disc=(r["maxrss_MB"] - r["base_MB"]) * 2 ** 20 / n)
         rows.append(r)
         log(f"  reference N = {n}: {r['ns_per_particle_step']:.1f} ns/particle-step, peak RSS {r['maxrss_MB']:.0f} MB")
@@ -334,9 +349,9 @@ def run_bench(out: Path, steps: int = 20000, engines=("reference", "yade", "ligg
     machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
                f"Python {platform.python_version()}, numba {__import__('numba').__version__}")
     log("1. cost of each effect (46-disc compression)")
-    effects = effect_rows(work, min(steps, 15000), log)
+    effects = effect_rows(work, min(steps, 5000), repeats=15, log=log)
     log("2. the 46-disc compression")
-    comp = compression_rows(work, list(engines), log=log)
+    comp = compression_rows(work, list(engines), log=log, best_so_far=effects[0]["us_per_step"])
     whole = whole_process_rows(work, list(engines), log)
     log("3. scaling with N")
     scale = scaling_rows(sizes, work, [e for e in engines if e != "reference"], log)

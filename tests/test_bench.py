@@ -20,7 +20,7 @@ def test_compression_is_timed_with_the_stage_walls(work):
     case = bench._compression_case(work)
     sim = Simulation(case)
     assert not sim.plan.servo_walls                 # the case's own walls are fixed ...
-    us, sim = bench._time_steps(case, 50, repeats=1)
+    us, sim = bench._time_steps(case, 50)
     assert sim.plan.servo_walls and sim.plan.moving_walls    # ... the timed step has the stage's
     assert us > 0.0
 
