@@ -230,11 +230,20 @@ def scaling_case(n: int, work: Path, duration: float = 1.0):
 
 
 SCALING_SCRIPT = r"""
-import json, resource, sys, time
+import json, sys, time
 from reference_dem.case import load_case
 from reference_dem.engine import Simulation
+
+
+def status_mb(key):
+    # VmHWM: peak resident memory of this process image (ru_maxrss would carry the parent's over fork/exec)
+    for line in open("/proc/self/status"):
+        if line.startswith(key + ":"):
+            return int(line.split()[1]) / 1024.0
+
+
 path, steps = sys.argv[1], int(sys.argv[2])
-rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0     # the interpreter, numpy, numba
+rss0 = status_mb("VmRSS")                          # the interpreter, numpy, numba, before the case
 case = load_case(path)
 sim = Simulation(case)
 sim.advance(200)
@@ -244,7 +253,7 @@ dt = time.perf_counter() - t0
 n = sim.n
 print(json.dumps({"N": n, "us_per_step": 1e6 * dt / steps, "ns_per_particle_step": 1e9 * dt / steps / n,
                   "contacts": int(sim.energies()["n_contacts"]),
-                  "maxrss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, "base_MB": rss0}))
+                  "maxrss_MB": status_mb("VmHWM"), "base_MB": rss0}))
 """
 
 
@@ -290,6 +299,11 @@ def scaling_rows(sizes, work: Path, engines=("liggghts",), log=print, extra_step
                 rows.append({"engine": eng, "option": " ".join(f"{a}={b}" for a, b in opts.items()), "N": n,
                              "us_per_step": us, "ns_per_particle_step": 1e3 * us / n})
                 log(f"  {eng} {opts} N = {n}: {rows[-1]['ns_per_particle_step']:.1f} ns/particle-step")
+    # memory per disc, marginal: what the larger assembly's process holds more, per extra disc (the
+    # interpreter, numba and the compiled kernels, ~150 MB, cancel)
+    refs = sorted((r for r in rows if r["engine"] == "reference"), key=lambda r: r["N"])
+    for a, b in zip(refs, refs[1:]):
+        b["marginal_bytes_per_disc"] = (b["maxrss_MB"] - a["maxrss_MB"]) * 2 ** 20 / (b["N"] - a["N"])
     return rows
 
 
@@ -324,8 +338,9 @@ def _targets(comp, whole, scale, effects) -> list[tuple[str, str, str]]:
                     f"{max(ns) / min(ns):.2f}x ({' / '.join(f'{x:.1f}' for x in ns)} ns)", _yes(max(ns) / min(ns) <= 1.5)))
     if 100000 in refs:
         mb = refs[100000]["maxrss_MB"]
-        out.append(("100,000 discs within 1 GB", f"{mb:.0f} MB peak RSS of the whole process, "
-                    f"{refs[100000]['bytes_per_disc']:.0f} bytes per disc above its start", _yes(mb <= 1024)))
+        marg = refs[100000].get("marginal_bytes_per_disc")
+        out.append(("100,000 discs within 1 GB", f"{mb:.0f} MB peak RSS of the whole process"
+                    + (f", {marg:.0f} bytes per extra disc" if marg is not None else ""), _yes(mb <= 1024)))
     full = effects[0]
     gone = all(r.get("removed_absent", True) for r in effects)
     out.append(("an effect left out costs nothing: its code is absent from the generated step, and the step "
@@ -375,12 +390,17 @@ def run_bench(out: Path, steps: int = 20000, engines=("reference", "yade", "ligg
     md += [f"| {r['what']} | {r['wall_s']:.2f} |" for r in whole]
     md += ["", "## 3. Scaling (generated gas of N discs, area fraction 0.45, every engine on the same case file)", "",
            "| engine | option | N | us/step | ns/particle-step | contacts | peak RSS (MB) | bytes/disc above the "
-           "process before the case |",
-           "|---|---|---|---|---|---|---|---|"]
+           "process start | bytes per extra disc |",
+           "|---|---|---|---|---|---|---|---|---|"]
     md += [f"| {r['engine']} | {r['option']} | {r['N']} | {r['us_per_step']:.1f} | {r['ns_per_particle_step']:.1f} | "
-           f"{r.get('contacts', '')} | {r['maxrss_MB']:.0f} | {r['bytes_per_disc']:.0f} |" if "maxrss_MB" in r else
+           f"{r.get('contacts', '')} | {r['maxrss_MB']:.0f} | {r['bytes_per_disc']:.0f} | "
+           + (f"{r['marginal_bytes_per_disc']:.0f} |" if "marginal_bytes_per_disc" in r else " |")
+           if "maxrss_MB" in r else
            f"| {r['engine']} | {r['option']} | {r['N']} | {r['us_per_step']:.1f} | {r['ns_per_particle_step']:.1f} "
-           f"| | | |" for r in scale]
+           f"| | | | |" for r in scale]
+    md += ["", "Memory: the process starts at ~100 MB (interpreter, numpy, numba); loading the compiled kernels adds "
+           "~45 MB, which is why the bytes per disc above the start are large for small N. The bytes per extra "
+           "disc are the difference between two sizes."]
     tmp = out / "bench.json.tmp"
     tmp.write_text(json.dumps(report, indent=2))
     _plot(scale, comp, out / "bench_scaling.png")

@@ -94,6 +94,8 @@ def test_bench_writes_its_report(tmp_path):
     assert (tmp_path / "bench_scaling.png").stat().st_size > 1000
     assert json.loads((tmp_path / "bench.json").read_text())["machine"] == rep["machine"]
     assert {r["N"] for r in rep["scaling"]} == {300, 600}
+    for r in rep["scaling"]:               # the process's own peak, above its own start (not the parent's)
+        assert 0 < r["base_MB"] < r["maxrss_MB"] < 2048 and r["bytes_per_disc"] > 0
     assert len(rep["effects"]) == len(bench.VARIANTS)
     assert all(r["removed_absent"] for r in rep["effects"])
     assert load_case(tmp_path / "work" / "scale300.toml").particles.n == 300
