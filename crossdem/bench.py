@@ -132,10 +132,10 @@ def compression_rows(work: Path, engines: list[str], steps: int = 5000, log=prin
                 rows.append({"engine": eng, "option": str(opts), "us_per_step": float("nan"), "note": str(e)})
                 continue
             times = {}
-            for dur in (0.2, 1.8):                 # best of two runs of each length; 16000 steps between them
+            for dur in (0.2, 1.8):                 # best of three runs of each length; 16000 steps between them
                 c = _compression_case(work, dur)
                 wall = min(ad.run_one(c, work / f"{eng}{opts.get('np', '')}_{dur}", case_text=dump_toml(c.raw),
-                                      **opts)["engine_run"]["wall_time_s"] for _ in range(2))
+                                      **opts)["engine_run"]["wall_time_s"] for _ in range(3))
                 times[dur] = (wall, round(dur / c.dt))
             (t1, n1), (t2, n2) = times[0.2], times[1.8]
             rows.append({"engine": eng, "option": " ".join(f"{k}={v}" for k, v in opts.items()),

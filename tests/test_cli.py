@@ -9,8 +9,10 @@ import contextlib
 import io
 import json
 import math
+import os
 import shutil
 import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -41,8 +43,9 @@ def _tree(path: Path) -> list[str]:
 
 # ----------------------------------------------------------------------------- as a process
 def test_console_script_help():
-    exe = shutil.which("crossdem")
-    assert exe, "the console script 'crossdem' is not on PATH (is the package installed?)"
+    # the console script is installed beside the interpreter (the venv's bin/), on PATH or not
+    exe = shutil.which("crossdem", path=os.pathsep.join([os.path.dirname(sys.executable), os.environ.get("PATH", "")]))
+    assert exe, "the console script 'crossdem' is not installed beside the interpreter nor on PATH"
     done = subprocess.run([exe, "--help"], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith("usage: crossdem")
