@@ -11,7 +11,9 @@ Sections of the report (bench.md, bench.json, bench_scaling.png):
    a cold kernel cache;
 3. scaling: generated assemblies of N discs (area fraction 0.45, random velocities 0.05 m/s, four
    walls, all effects but gravity), the same case file for every engine: time per particle-step
-   and peak resident memory per disc (each N in a fresh process); LIGGGHTS serial and np = 2 beside.
+   and peak resident memory per disc (each N in a fresh process); LIGGGHTS serial and np = 2 beside;
+4. the biaxial protocol at 10,000 discs (cases/biaxial10k.toml): the compression stage from the
+   reference's prepared state, reference against LIGGGHTS serial and np = 2.
 Wall-clock time, best of repeats, one thread for the reference. Targets (issue 9) are checked in
 the report, not in timed tests.
 """
@@ -89,14 +91,16 @@ def effect_rows(work: Path, steps: int, repeats: int = 7, log=print) -> list[dic
 
 
 # ----------------------------------------------------------------------------- 2. the 46-disc compression
-def _compression_case(work: Path, duration: float | None = None):
-    """The phi30 compression from the reference's saved initial state, with output thinned."""
-    from reference_dem.case import branch_case, load_case, read_state
-    from reference_dem.engine import run_protocol
-    state_path = work / "prep" / "initial_state.json"
-    case = load_case(BIAXIAL)
+def _compression_case(work: Path, duration: float | None = None, case_path: Path = BIAXIAL, tag: str = "prep"):
+    """The first branch's compression (phi30) from the reference's prepared state, output thinned; the
+    preparation (deposition, platen, consolidation) runs once per work directory."""
+    from reference_dem.case import branch_case, case_from_dict, load_case, read_state
+    from reference_dem.engine import run_case
+    case = load_case(case_path)
+    saved = [st for st in case.stages if st.save_state][-1]
+    state_path = work / tag / "prepare" / f"state_{saved.name}.json"
     if not state_path.exists():
-        run_protocol(case, work / "prep")
+        run_case(case, work / tag / "prepare")
     b = case.branches[0]
     bc = branch_case(case, b, read_state(state_path), state_path=state_path.resolve())
     raw = json.loads(json.dumps(dict(bc.raw), default=list))
@@ -104,8 +108,7 @@ def _compression_case(work: Path, duration: float | None = None):
     if duration is not None:
         raw["stages"][0]["duration"] = duration
         raw["stages"][0].pop("until", None)
-    from reference_dem.case import case_from_dict
-    return case_from_dict(raw, source=str(BIAXIAL))
+    return case_from_dict(raw, source=str(case_path))
 
 
 def compression_rows(work: Path, engines: list[str], steps: int = 5000, log=print, best_so_far=float("inf")) -> list[dict]:
@@ -307,7 +310,45 @@ def scaling_rows(sizes, work: Path, engines=("liggghts",), log=print, extra_step
     return rows
 
 
-def _targets(comp, whole, scale, effects) -> list[tuple[str, str, str]]:
+BIAXIAL10K = ROOT / "cases" / "biaxial10k.toml"
+
+
+def dense_rows(work: Path, engines, log=print, case_path: Path = BIAXIAL10K, steps: int = 1000,
+               extra_steps: int = 2000) -> list[dict]:
+    """The biaxial protocol at scale: the compression stage of ``case_path`` (default 10,000 discs) from
+    the reference's prepared state (prepared once per work directory, about 100 s at 10,000 discs).
+    Reference: best of three fresh runs of ``steps`` steps; LIGGGHTS serial and np = 2: the difference
+    of two run lengths ``extra_steps`` apart, best of two."""
+    from adapters import ENGINES, get_adapter
+    from reference_dem.case import dump_toml
+    case = _compression_case(work, case_path=case_path, tag=f"prep_{case_path.stem}")
+    n = case.particles.n
+    us = min(_time_steps(case, steps)[0] for _ in range(3))
+    rows = [{"engine": "reference", "option": "", "N": n, "us_per_step": us, "ns_per_particle_step": 1e3 * us / n}]
+    log(f"  reference, {case_path.name}: {rows[-1]['ns_per_particle_step']:.1f} ns/particle-step")
+    for eng in engines:
+        if eng not in ENGINES or eng != "liggghts":
+            continue
+        ad = get_adapter(eng)
+        for opts in ({}, {"np": "2"}):
+            try:
+                ad.profile(**opts).which()
+            except Exception:                          # noqa: BLE001
+                continue
+            times = []
+            for k in (200, 200 + extra_steps):
+                c = _compression_case(work, k * case.dt, case_path=case_path, tag=f"prep_{case_path.stem}")
+                times.append(min(ad.run_one(c, work / f"dense_{case_path.stem}_{eng}{opts.get('np', '')}_{k}",
+                                            case_text=dump_toml(c.raw), **opts)["engine_run"]["wall_time_s"]
+                                 for _ in range(2)))
+            us = 1e6 * (times[1] - times[0]) / extra_steps
+            rows.append({"engine": eng, "option": " ".join(f"{a}={b}" for a, b in opts.items()), "N": n,
+                         "us_per_step": us, "ns_per_particle_step": 1e3 * us / n})
+            log(f"  {eng} {opts}, {case_path.name}: {rows[-1]['ns_per_particle_step']:.1f} ns/particle-step")
+    return rows
+
+
+def _targets(comp, whole, scale, effects, dense=None) -> list[tuple[str, str, str]]:
     """(target, measured, met) rows of issue 9's targets."""
     ref = next(r["us_per_step"] for r in comp if r["engine"] == "reference")
     out = []
@@ -332,6 +373,12 @@ def _targets(comp, whole, scale, effects) -> list[tuple[str, str, str]]:
             out.append((f"{n} discs: time per particle-step no worse than LIGGGHTS serial",
                         f"{r['ns_per_particle_step']:.1f} against {lg['ns_per_particle_step']:.1f} ns",
                         _yes(r["ns_per_particle_step"] <= lg["ns_per_particle_step"])))
+    for r in dense or []:
+        if r["engine"] == "liggghts" and not r["option"]:
+            ref_d = next(x for x in dense if x["engine"] == "reference")
+            out.append((f"{r['N']} discs, the biaxial protocol's compression: no worse than LIGGGHTS serial",
+                        f"{ref_d['ns_per_particle_step']:.1f} against {r['ns_per_particle_step']:.1f} ns",
+                        _yes(ref_d["ns_per_particle_step"] <= r["ns_per_particle_step"])))
     if len(refs) >= 2:
         ns = [r["ns_per_particle_step"] for r in refs.values()]
         out.append((f"scaling within 1.5x from {min(refs)} to {max(refs)} discs",
@@ -357,7 +404,7 @@ def _yes(ok: bool) -> str:
 
 
 def run_bench(out: Path, steps: int = 20000, engines=("reference", "yade", "liggghts"),
-              sizes=(1000, 10000, 100000), log=print) -> dict:
+              sizes=(1000, 10000, 100000), log=print, dense: bool = True) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     work = out / "work"
     work.mkdir(exist_ok=True)
@@ -370,9 +417,14 @@ def run_bench(out: Path, steps: int = 20000, engines=("reference", "yade", "ligg
     whole = whole_process_rows(work, list(engines), log)
     log("3. scaling with N")
     scale = scaling_rows(sizes, work, [e for e in engines if e != "reference"], log)
-    targets = _targets(comp, whole, scale, effects)
+    dense_r = []
+    if dense:
+        log("4. the biaxial protocol at 10,000 discs (cases/biaxial10k.toml; the preparation runs once, ~100 s)")
+        dense_r = dense_rows(work, [e for e in engines if e != "reference"], log)
+    targets = _targets(comp, whole, scale, effects, dense_r)
     report = {"machine": machine, "effects": effects, "compression": comp, "whole_process": whole,
-              "scaling": scale, "targets": [{"target": a, "measured": b, "met": c} for a, b, c in targets]}
+              "scaling": scale, "dense": dense_r,
+              "targets": [{"target": a, "measured": b, "met": c} for a, b, c in targets]}
     ref = next(r["us_per_step"] for r in comp if r["engine"] == "reference")
     report["ratios"] = {f"{r['engine']} {r.get('option', '')}".strip(): r["us_per_step"] / ref for r in comp
                         if r["engine"] != "reference" and r["us_per_step"] == r["us_per_step"]}
@@ -401,16 +453,21 @@ def run_bench(out: Path, steps: int = 20000, engines=("reference", "yade", "ligg
     md += ["", "Memory: the process starts at ~100 MB (interpreter, numpy, numba); loading the compiled kernels adds "
            "~45 MB, which is why the bytes per disc above the start are large for small N. The bytes per extra "
            "disc are the difference between two sizes."]
+    if dense_r:
+        md += ["", f"## 4. The biaxial protocol at {dense_r[0]['N']} discs (compression stage, phi = 30 deg, from the "
+               "reference's prepared state)", "", "| engine | option | us/step | ns/particle-step |", "|---|---|---|---|"]
+        md += [f"| {r['engine']} | {r['option']} | {r['us_per_step']:.1f} | {r['ns_per_particle_step']:.1f} |"
+               for r in dense_r]
     tmp = out / "bench.json.tmp"
     tmp.write_text(json.dumps(report, indent=2))
-    _plot(scale, comp, out / "bench_scaling.png")
+    _plot(scale, comp, out / "bench_scaling.png", dense_r)
     (out / "bench.md").write_text("\n".join(md) + "\n")
     os.replace(tmp, out / "bench.json")
     log(f"report: {out / 'bench.md'}")
     return report
 
 
-def _plot(scale, comp, path: Path):
+def _plot(scale, comp, path: Path, dense=()):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -426,6 +483,9 @@ def _plot(scale, comp, path: Path):
     for r in comp:
         if r["us_per_step"] == r["us_per_step"]:
             ax.loglog([46], [r["us_per_step"]], "D", label=f"{r['engine']} {r.get('option', '')} (46-disc compression)")
+    for r in dense:
+        ax.loglog([r["N"]], [r["us_per_step"]], "*", markersize=9,
+                  label=f"{r['engine']} {r['option']} (biaxial compression)".replace("  ", " "))
     if series.get("reference"):
         n0, t0 = sorted(series["reference"])[0]
         ns = [n0, max(p[0] for p in series["reference"])]

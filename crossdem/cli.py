@@ -91,6 +91,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--steps", type=int, default=20000, help="timed steps per configuration")
     b.add_argument("--engines", default="reference,yade,liggghts", help="engines to time beside the reference")
     b.add_argument("--sizes", default="1000,10000,100000", help="disc counts of the scaling section")
+    b.add_argument("--no-dense", action="store_true",
+                   help="skip section 4, the biaxial protocol at 10,000 discs (its preparation takes ~100 s)")
     st = sub.add_parser("stability", help="run the hard cases (cases/hard) on every engine: stable / refused / failed",
                         description="Run every hard case on every engine and write stability.csv, .md, .json, .png "
                                     "to --out. Exit 1 only if the reference fails a criterion.")
@@ -225,7 +227,7 @@ def cmd_compare(args) -> int:
 def cmd_bench(args) -> int:
     from .bench import run_bench
     run_bench(Path(args.out), steps=args.steps, engines=[e for e in args.engines.split(",") if e],
-              sizes=[int(n) for n in args.sizes.split(",") if n])
+              sizes=[int(n) for n in args.sizes.split(",") if n], dense=not args.no_dense)
     return EXIT_OK
 
 

@@ -3,6 +3,7 @@ deterministic; the targets are read in the report)."""
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 
@@ -88,7 +89,8 @@ def test_targets_table_reads_the_measurements():
 
 
 def test_bench_writes_its_report(tmp_path):
-    rep = bench.run_bench(tmp_path, steps=200, engines=("reference",), sizes=(300, 600), log=lambda *a: None)
+    rep = bench.run_bench(tmp_path, steps=200, engines=("reference",), sizes=(300, 600), log=lambda *a: None,
+                          dense=False)
     md = (tmp_path / "bench.md").read_text()
     assert "## Targets" in md and "without servo walls" in md and "| reference |  | 600 |" in md
     assert (tmp_path / "bench_scaling.png").stat().st_size > 1000
@@ -114,3 +116,16 @@ def test_liggghts_scaling_rows_run_the_same_case(tmp_path):
     for m in runs:
         meta = json.loads(m.read_text())
         assert meta["status"] == "complete" and meta["n_particles"] == 300
+
+
+def test_dense_rows_time_the_protocol_compression(tmp_path):
+    """Section 4 on the 46-disc case (the 10,000-disc preparation takes ~100 s): reference and LIGGGHTS
+    on the compression stage of the same prepared state."""
+    from conftest import require
+    require("liggghts")
+    rows = bench.dense_rows(tmp_path, ("liggghts",), log=lambda *a: None, case_path=bench.BIAXIAL, steps=200,
+                            extra_steps=1000)
+    assert [(r["engine"], r["option"]) for r in rows][:2] == [("reference", ""), ("liggghts", "")]
+    assert all(r["N"] == 46 and math.isfinite(r["us_per_step"]) for r in rows)   # a difference: noisy, any sign
+    meta = json.loads(next(tmp_path.glob("dense_biaxial46_liggghts_1200/meta.json")).read_text())
+    assert meta["status"] == "complete" and meta["case"]["stages"][0]["walls"]["left"]["motion"] == "servo"
