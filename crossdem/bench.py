@@ -111,7 +111,8 @@ def _compression_case(work: Path, duration: float | None = None, case_path: Path
     return case_from_dict(raw, source=str(case_path))
 
 
-def compression_rows(work: Path, engines: list[str], steps: int = 5000, log=print, best_so_far=float("inf")) -> list[dict]:
+def compression_rows(work: Path, engines: list[str], steps: int = 5000, log=print,
+                     best_so_far=float("inf")) -> list[dict]:
     """Time per step of each engine on the compression. The reference is timed again between the external
     engines' runs, and its row is the best of all its timings (``best_so_far``: those of section 1)."""
     from adapters import ENGINES, get_adapter
@@ -353,7 +354,8 @@ def _targets(comp, whole, scale, effects, dense=None) -> list[tuple[str, str, st
     ref = next(r["us_per_step"] for r in comp if r["engine"] == "reference")
     out = []
     for eng, need in (("liggghts", 20.0), ("yade", 35.0)):
-        r = next((r for r in comp if r["engine"] == eng and not r.get("option") and r["us_per_step"] == r["us_per_step"]),
+        r = next((r for r in comp
+                  if r["engine"] == eng and not r.get("option") and r["us_per_step"] == r["us_per_step"]),
                  None)
         if r is not None:
             ratio = r["us_per_step"] / ref
@@ -382,7 +384,8 @@ def _targets(comp, whole, scale, effects, dense=None) -> list[tuple[str, str, st
     if len(refs) >= 2:
         ns = [r["ns_per_particle_step"] for r in refs.values()]
         out.append((f"scaling within 1.5x from {min(refs)} to {max(refs)} discs",
-                    f"{max(ns) / min(ns):.2f}x ({' / '.join(f'{x:.1f}' for x in ns)} ns)", _yes(max(ns) / min(ns) <= 1.5)))
+                    f"{max(ns) / min(ns):.2f}x ({' / '.join(f'{x:.1f}' for x in ns)} ns)",
+                    _yes(max(ns) / min(ns) <= 1.5)))
     if 100000 in refs:
         mb = refs[100000]["maxrss_MB"]
         marg = refs[100000].get("marginal_bytes_per_disc")
@@ -455,7 +458,8 @@ def run_bench(out: Path, steps: int = 20000, engines=("reference", "yade", "ligg
            "disc are the difference between two sizes."]
     if dense_r:
         md += ["", f"## 4. The biaxial protocol at {dense_r[0]['N']} discs (compression stage, phi = 30 deg, from the "
-               "reference's prepared state)", "", "| engine | option | us/step | ns/particle-step |", "|---|---|---|---|"]
+               "reference's prepared state)", "", "| engine | option | us/step | ns/particle-step |",
+               "|---|---|---|---|"]
         md += [f"| {r['engine']} | {r['option']} | {r['us_per_step']:.1f} | {r['ns_per_particle_step']:.1f} |"
                for r in dense_r]
     tmp = out / "bench.json.tmp"

@@ -305,7 +305,8 @@ def step_source(pl: Plan) -> str:
         "    i = np.uint64(wcand[c, 0])",
         "    w = np.uint64(wcand[c, 1])",
         "    h = i * np.uint64(nw) + w",
-        "    delta = rad[i] - ((pos[i, 0] - wpoint[w, 0]) * wnormal[w, 0] + (pos[i, 1] - wpoint[w, 1]) * wnormal[w, 1])",
+        "    delta = rad[i] - ((pos[i, 0] - wpoint[w, 0]) * wnormal[w, 0]"
+        " + (pos[i, 1] - wpoint[w, 1]) * wnormal[w, 1])",
         _ind(wall_body, 4)])
     consts = ["dt = p[P_DT]", "kn = p[P_KN]"]       # run-time parameters of the listed effects only
     if tang:

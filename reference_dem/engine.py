@@ -156,7 +156,8 @@ class Simulation:
 
     def _rebuild(self, at_step: int | None = None):
         while not build_verlet(self.pos, self.rad, self.case.skin, self.start, self.nbr, self.pair_i, self.hist,
-                               self.start2, self.nbr2, self.hist2, self.cell_head, self.cell_next, self.ref_pos, self.info):
+                               self.start2, self.nbr2, self.hist2, self.cell_head, self.cell_next, self.ref_pos,
+                               self.info):
             if self.info[INFO_STATUS] == STATUS_NONFINITE:
                 raise EngineFailedError(f"non-finite position at step {self.step} while building the neighbour list")
             pairs = max(self.nbr.shape[0], int(1.5 * self.info[INFO_NEED_PAIRS]) + 16)
@@ -206,7 +207,8 @@ class Simulation:
 
     def _forces(self):
         self.kernel.forces(self.p, self.pos, self.vel, self.omega, self.force, self.torque, self.rad, self.start,
-                           self.nbr, self.pair_i, self.hist, self.wpoint, self.wnormal, self.wvel, self.wforce, self.whist,
+                           self.nbr, self.pair_i, self.hist, self.wpoint, self.wnormal, self.wvel, self.wforce,
+                           self.whist,
                            self.acc, self.fdamp, self.tdamp, self.wdamp, self.wcand, self.wcount)
 
     def _start_half_step(self):
