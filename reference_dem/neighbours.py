@@ -3,8 +3,8 @@
 Pairs (i < j) whose centre distance is below r_i + r_j + skin are listed in CSR form
 (``start[i] .. start[i+1]`` index ``nbr``; ``pair_i[h]`` is the i of pair h), with j sorted inside
 each row so that a rebuild can carry each pair's contact history (``hist`` rows) over by a linear
-merge. The list is rebuilt
-when any disc has moved more than skin/2 since the last build (then no contact can be missed).
+merge. The list is rebuilt when any disc has moved more than skin/2 since the last build (then no
+contact can be missed).
 All arrays are preallocated; a build that needs more room reports it instead of allocating.
 """
 from __future__ import annotations
