@@ -111,12 +111,44 @@ def _compression_case(work: Path, duration: float | None = None, case_path: Path
     return case_from_dict(raw, source=str(case_path))
 
 
+def _external_engines(engines, only=None):
+    """(name, adapter, options, error) for each configuration of each external engine asked for: LIGGGHTS
+    serial and np = 2, every other engine once; error is the reason it cannot run here, or None."""
+    from adapters import ENGINES, get_adapter
+    for eng in engines:
+        if eng == "reference" or eng not in ENGINES or (only is not None and eng not in only):
+            continue
+        ad = get_adapter(eng)
+        for opts in ([{}] if eng != "liggghts" else [{}, {"np": "2"}]):
+            try:
+                ad.profile(**opts).which()
+            except Exception as e:               # noqa: BLE001  (an engine missing is reported, not a crash)
+                yield eng, ad, opts, e
+                continue
+            yield eng, ad, opts, None
+
+
+def _option(opts: dict) -> str:
+    return " ".join(f"{k}={v}" for k, v in opts.items())
+
+
+def _difference_timing(ad, opts: dict, case_for, lengths: tuple[int, int], prefix: Path, repeats: int):
+    """Time per step (us) and start-up (s) of an external engine: two runs of ``lengths`` steps (each the best
+    of ``repeats``; ``case_for(steps)`` gives the case), so that the start-up cancels in the difference."""
+    from reference_dem.case import dump_toml
+    walls = []
+    for k in lengths:
+        c = case_for(k)
+        walls.append(min(ad.run_one(c, Path(f"{prefix}_{k}"), case_text=dump_toml(c.raw), **opts)
+                         ["engine_run"]["wall_time_s"] for _ in range(repeats)))
+    per_step = (walls[1] - walls[0]) / (lengths[1] - lengths[0])
+    return 1e6 * per_step, walls[0] - lengths[0] * per_step
+
+
 def compression_rows(work: Path, engines: list[str], steps: int = 5000, log=print,
                      best_so_far=float("inf")) -> list[dict]:
     """Time per step of each engine on the compression. The reference is timed again between the external
     engines' runs, and its row is the best of all its timings (``best_so_far``: those of section 1)."""
-    from adapters import ENGINES, get_adapter
-    from reference_dem.case import dump_toml
     case = _compression_case(work)
     ref = [best_so_far]
 
@@ -125,27 +157,16 @@ def compression_rows(work: Path, engines: list[str], steps: int = 5000, log=prin
 
     time_ref()
     rows = [{"engine": "reference", "option": "", "us_per_step": min(ref)}]
-    for eng in engines:
-        if eng == "reference" or eng not in ENGINES:
+    for eng, ad, opts, missing in _external_engines(engines):
+        if missing is not None:
+            rows.append({"engine": eng, "option": _option(opts), "us_per_step": float("nan"), "note": str(missing)})
             continue
-        ad = get_adapter(eng)
-        for opts in ([{}] if eng != "liggghts" else [{}, {"np": "2"}]):
-            try:
-                ad.profile(**opts).which()
-            except Exception as e:               # noqa: BLE001  (an engine missing is a row, not a crash)
-                rows.append({"engine": eng, "option": str(opts), "us_per_step": float("nan"), "note": str(e)})
-                continue
-            times = {}
-            for dur in (0.2, 1.8):                 # best of three runs of each length; 16000 steps between them
-                c = _compression_case(work, dur)
-                wall = min(ad.run_one(c, work / f"{eng}{opts.get('np', '')}_{dur}", case_text=dump_toml(c.raw),
-                                      **opts)["engine_run"]["wall_time_s"] for _ in range(3))
-                times[dur] = (wall, round(dur / c.dt))
-            (t1, n1), (t2, n2) = times[0.2], times[1.8]
-            rows.append({"engine": eng, "option": " ".join(f"{k}={v}" for k, v in opts.items()),
-                         "us_per_step": 1e6 * (t2 - t1) / (n2 - n1), "startup_s": t1 - n1 * (t2 - t1) / (n2 - n1)})
-            log(f"  {eng} {opts}: {rows[-1]['us_per_step']:.2f} us/step")
-            time_ref()
+        # 16000 steps between the two runs, best of three each
+        us, startup = _difference_timing(ad, opts, lambda k: _compression_case(work, k * case.dt), (2000, 18000),
+                                         work / f"{eng}{opts.get('np', '')}", 3)
+        rows.append({"engine": eng, "option": _option(opts), "us_per_step": us, "startup_s": startup})
+        log(f"  {eng} {opts}: {us:.2f} us/step")
+        time_ref()
     rows[0]["us_per_step"] = min(ref)
     log(f"  reference: {min(ref):.3f} us/step (best of {3 * (len(ref) - 1)} runs here and section 1's best)")
     return rows
@@ -156,7 +177,6 @@ def whole_process_rows(work: Path, engines, log=print) -> list[dict]:
 
     Warm: the kernel cache and Python's bytecode cache filled by a first run, best of three. Cold: an
     empty kernel cache (every kernel compiled), once."""
-    from adapters import ENGINES, get_adapter
     from reference_dem.case import dump_toml
     case = _compression_case(work)
     path = work / "compression.toml"
@@ -177,13 +197,8 @@ def whole_process_rows(work: Path, engines, log=print) -> list[dict]:
     once({})
     rows.append({"what": "reference, warm cache", "wall_s": min(once({}) for _ in range(3))})
     log(f"  whole process, {rows[-1]['what']}: {rows[-1]['wall_s']:.2f} s")
-    for eng in engines:
-        if eng == "reference" or eng not in ENGINES:
-            continue
-        ad = get_adapter(eng)
-        try:
-            ad.profile().which()
-        except Exception:                          # noqa: BLE001
+    for eng, ad, opts, missing in _external_engines(engines):
+        if missing is not None or opts:              # serial only
             continue
         best = min(ad.run_one(case, work / f"whole_{eng}", case_text=dump_toml(case.raw))["engine_run"]["wall_time_s"]
                    for _ in range(2))
@@ -264,7 +279,6 @@ print(json.dumps({"N": n, "us_per_step": 1e6 * dt / steps, "ns_per_particle_step
 def scaling_rows(sizes, work: Path, engines=("liggghts",), log=print, extra_steps=None) -> list[dict]:
     """Reference (in a fresh process per N) and LIGGGHTS serial and np = 2 on the scaling case of each N;
     LIGGGHTS by the difference of two run lengths (``extra_steps`` apart, default a few seconds' worth)."""
-    from adapters import ENGINES, get_adapter
     from reference_dem.case import dump_toml
     rows = []
     for n in sizes:
@@ -281,28 +295,17 @@ def scaling_rows(sizes, work: Path, engines=("liggghts",), log=print, extra_step
         r.update(engine="reference", option="", bytes_per_disc=(r["maxrss_MB"] - r["base_MB"]) * 2 ** 20 / n)
         rows.append(r)
         log(f"  reference N = {n}: {r['ns_per_particle_step']:.1f} ns/particle-step, peak RSS {r['maxrss_MB']:.0f} MB")
-        for eng in engines:
-            if eng not in ENGINES or eng != "liggghts":
+        for eng, ad, opts, missing in _external_engines(engines, only=("liggghts",)):
+            if missing is not None:
                 continue
-            ad = get_adapter(eng)
-            for opts in ({}, {"np": "2"}):
-                try:
-                    ad.profile(**opts).which()
-                except Exception:                      # noqa: BLE001
-                    continue
-                # steps between the two run lengths: a few seconds of LIGGGHTS (~50 ns per particle-step), so
-                # that the start-up's scatter (0.1 s) does not show in the difference
-                extra = extra_steps or max(200, int(5e7 / n))
-                times = []
-                for k in (100, 100 + extra):
-                    c = scaling_case(n, work, duration=k * 1e-4)
-                    times.append(min(ad.run_one(c, work / f"scale{n}_{eng}{opts.get('np', '')}_{k}",
-                                                case_text=dump_toml(c.raw), **opts)["engine_run"]["wall_time_s"]
-                                     for _ in range(2)))
-                us = 1e6 * (times[1] - times[0]) / extra
-                rows.append({"engine": eng, "option": " ".join(f"{a}={b}" for a, b in opts.items()), "N": n,
-                             "us_per_step": us, "ns_per_particle_step": 1e3 * us / n})
-                log(f"  {eng} {opts} N = {n}: {rows[-1]['ns_per_particle_step']:.1f} ns/particle-step")
+            # steps between the two run lengths: a few seconds of LIGGGHTS (~50 ns per particle-step), so
+            # that the start-up's scatter (0.1 s) does not show in the difference
+            extra = extra_steps or max(200, int(5e7 / n))
+            us, _ = _difference_timing(ad, opts, lambda k: scaling_case(n, work, duration=k * 1e-4),
+                                       (100, 100 + extra), work / f"scale{n}_{eng}{opts.get('np', '')}", 2)
+            rows.append({"engine": eng, "option": _option(opts), "N": n, "us_per_step": us,
+                         "ns_per_particle_step": 1e3 * us / n})
+            log(f"  {eng} {opts} N = {n}: {rows[-1]['ns_per_particle_step']:.1f} ns/particle-step")
     # memory per disc, marginal: what the larger assembly's process holds more, per extra disc (the
     # interpreter, numba and the compiled kernels, ~150 MB, cancel)
     refs = sorted((r for r in rows if r["engine"] == "reference"), key=lambda r: r["N"])
@@ -320,32 +323,21 @@ def dense_rows(work: Path, engines, log=print, case_path: Path = BIAXIAL10K, ste
     the reference's prepared state (prepared once per work directory, about 100 s at 10,000 discs).
     Reference: best of three fresh runs of ``steps`` steps; LIGGGHTS serial and np = 2: the difference
     of two run lengths ``extra_steps`` apart, best of two."""
-    from adapters import ENGINES, get_adapter
-    from reference_dem.case import dump_toml
-    case = _compression_case(work, case_path=case_path, tag=f"prep_{case_path.stem}")
+    tag = f"prep_{case_path.stem}"
+    case = _compression_case(work, case_path=case_path, tag=tag)
     n = case.particles.n
     us = min(_time_steps(case, steps)[0] for _ in range(3))
     rows = [{"engine": "reference", "option": "", "N": n, "us_per_step": us, "ns_per_particle_step": 1e3 * us / n}]
     log(f"  reference, {case_path.name}: {rows[-1]['ns_per_particle_step']:.1f} ns/particle-step")
-    for eng in engines:
-        if eng not in ENGINES or eng != "liggghts":
+    for eng, ad, opts, missing in _external_engines(engines, only=("liggghts",)):
+        if missing is not None:
             continue
-        ad = get_adapter(eng)
-        for opts in ({}, {"np": "2"}):
-            try:
-                ad.profile(**opts).which()
-            except Exception:                          # noqa: BLE001
-                continue
-            times = []
-            for k in (200, 200 + extra_steps):
-                c = _compression_case(work, k * case.dt, case_path=case_path, tag=f"prep_{case_path.stem}")
-                times.append(min(ad.run_one(c, work / f"dense_{case_path.stem}_{eng}{opts.get('np', '')}_{k}",
-                                            case_text=dump_toml(c.raw), **opts)["engine_run"]["wall_time_s"]
-                                 for _ in range(2)))
-            us = 1e6 * (times[1] - times[0]) / extra_steps
-            rows.append({"engine": eng, "option": " ".join(f"{a}={b}" for a, b in opts.items()), "N": n,
-                         "us_per_step": us, "ns_per_particle_step": 1e3 * us / n})
-            log(f"  {eng} {opts}, {case_path.name}: {rows[-1]['ns_per_particle_step']:.1f} ns/particle-step")
+        us, _ = _difference_timing(ad, opts, lambda k: _compression_case(work, k * case.dt, case_path, tag),
+                                   (200, 200 + extra_steps),
+                                   work / f"dense_{case_path.stem}_{eng}{opts.get('np', '')}", 2)
+        rows.append({"engine": eng, "option": _option(opts), "N": n, "us_per_step": us,
+                     "ns_per_particle_step": 1e3 * us / n})
+        log(f"  {eng} {opts}, {case_path.name}: {rows[-1]['ns_per_particle_step']:.1f} ns/particle-step")
     return rows
 
 

@@ -333,7 +333,7 @@ from reference_dem.assemble import (P_DT, P_G, P_KN, P_KT, P_CN, P_CT, P_TANPHI,
 
 # No fast-math: with fused multiply-adds (fastmath={{"contract"}}) the step is 15 % faster, but the
 # reference then rounds differently from LIGGGHTS and YADE, and the same-start comparison of a dense
-# packing drifts apart 100 times sooner (6e-8 m instead of 6e-10 m after 0.05 s of the compression).
+# packing drifts apart about 30 times faster (6.5e-8 m instead of 2.2e-9 m after 0.05 s at phi = 15 deg).
 @njit(cache=True, error_model="numpy")
 def forces(p, pos, vel, omega, force, torque, rad, start, nbr, pair_i, hist, wpoint, wnormal, wvel, wforce, whist,
            acc, fdamp, tdamp, wdamp, wcand, wcount):

@@ -109,7 +109,7 @@ class Simulation:
         self.t = 0.0
         self.y0 = self.pos[:, 1].copy()
         self.stage_name = ""
-        self._set_motions({w.name: w.motion for w in case.walls})
+        self.set_wall_motions({w.name: w.motion for w in case.walls})
         self.wvel_prev[:] = self.wvel
         self._start_half_step()
         self.e0 = None
@@ -174,11 +174,8 @@ class Simulation:
                               self.wcand, self.wcount, self.p[asm.P_KN], self.p[asm.P_KT], self.acc)
 
     def set_wall_motions(self, motions) -> None:
-        """Use these wall motions (name -> WallMotion, e.g. a stage's ``walls``) from now on, as a stage does."""
-        self._set_motions(motions)
-
-    def _set_motions(self, motions):
-        """Wall motions for a stage: prescribed velocities set, servo walls listed, the step re-assembled."""
+        """Wall motions (name -> WallMotion, e.g. a stage's ``walls``) from now on: prescribed velocities set,
+        servo walls listed, the step re-assembled."""
         names = [w.name for w in self.case.walls]
         moving, servo, target, gain, vmax, scale = [], [], [], [], [], []
         for k, name in enumerate(names):
@@ -208,8 +205,7 @@ class Simulation:
     def _forces(self):
         self.kernel.forces(self.p, self.pos, self.vel, self.omega, self.force, self.torque, self.rad, self.start,
                            self.nbr, self.pair_i, self.hist, self.wpoint, self.wnormal, self.wvel, self.wforce,
-                           self.whist,
-                           self.acc, self.fdamp, self.tdamp, self.wdamp, self.wcand, self.wcount)
+                           self.whist, self.acc, self.fdamp, self.tdamp, self.wdamp, self.wcand, self.wcount)
 
     def _start_half_step(self):
         """v(-dt/2) = v(0) - a(0) dt/2 with a(0) from F(x(0), v(0)); then F(0) is evaluated again at x(0)
@@ -439,7 +435,7 @@ class Simulation:
     def run_stage(self, stage, writer=None, progress=None) -> StageReport:
         c = self.case
         self.stage_name = stage.name
-        self._set_motions(stage.walls)
+        self.set_wall_motions(stage.walls)
         self.stage_h0 = self.specimen_height() if self.case.specimen else None
         t0 = time.perf_counter()
         first = self.step

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 
 from crossdem import bench
@@ -129,3 +130,27 @@ def test_dense_rows_time_the_protocol_compression(tmp_path):
     assert all(r["N"] == 46 and math.isfinite(r["us_per_step"]) for r in rows)   # a difference: noisy, any sign
     meta = json.loads(next(tmp_path.glob("dense_biaxial46_liggghts_1200/meta.json")).read_text())
     assert meta["status"] == "complete" and meta["case"]["stages"][0]["walls"]["left"]["motion"] == "servo"
+
+
+def test_skipped_check_points_change_nothing(work, monkeypatch):
+    """Check points where 'axial_strain_above' cannot hold yet are passed over (Simulation._checks_to_skip):
+    the stage must end at the same step with the same state as when every check point is evaluated."""
+    from reference_dem.case import case_from_dict
+    base = bench._compression_case(work)
+    raw = json.loads(json.dumps(dict(base.raw)))
+    raw["stages"][0]["until"] = {"axial_strain_above": 0.01}
+    case = case_from_dict(raw)
+
+    def run():
+        sim = Simulation(case)
+        rep = sim.run_stage(case.stages[0])
+        return rep.steps, rep.reason, sim.pos.copy(), sim.vel.copy(), sim.acc.copy()
+
+    skipped = run()
+    calls = []
+    monkeypatch.setattr(Simulation, "_checks_to_skip", lambda self, stage, done: calls.append(done) or 0)
+    every = run()
+    assert calls and skipped[0] == every[0] and skipped[1] == every[1]
+    assert skipped[0] % case.stages[0].check_every == 0
+    for a, b in zip(skipped[2:], every[2:]):
+        assert np.array_equal(a, b)
