@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from reference_dem.errors import EngineFailedError, EngineMissingError, ResultError, UnsupportedEffectError
+from reference_dem.fileio import atomic_json
 
 from .base import Adapter
 
@@ -93,6 +94,18 @@ class ExternalAdapter(Adapter):
     engine's arguments), ``read_output(case, dir, writer_factory)``."""
 
     prepare_with_reference = True      # branches start from the state the reference prepared
+    # stage options (reference_dem.stages.STAGE_OPTIONS) the engine cannot honour -> why; check() refuses them
+    unsupported_stage_options: dict[str, str] = {}
+
+    def stage_refusals(self, case) -> list[tuple[str, str]]:
+        """The engine's own refusals of stage settings (values an option takes): (what, why) pairs."""
+        return []
+
+    def check(self, case) -> None:
+        """Effects (Adapter.check), then every stage option the engine cannot honour, all named at once."""
+        from reference_dem.stages import check_stage_options
+        super().check(case)
+        check_stage_options(self.name, case, self.unsupported_stage_options, self.stage_refusals(case))
 
     def profile(self, **options) -> Profile:
         raise NotImplementedError
@@ -134,6 +147,9 @@ class ExternalAdapter(Adapter):
             info = prof.run(args, engine_dir)
             meta["engine_run"] = info
             meta = self.read_output(case, engine_dir, out, meta)
+            for st in case.stages:          # save_state: the state at the stage's end, from its snapshot
+                if st.save_state:
+                    atomic_json(out / f"state_{st.name}.json", state_from_run(out, st.name), indent=None)
         except (EngineFailedError, ResultError, OSError) as e:
             meta.update(status="failed", error=str(e))
             _write_meta(out, meta)
@@ -175,10 +191,7 @@ class ExternalAdapter(Adapter):
 
 
 def _write_meta(out: Path, meta: dict) -> None:
-    from reference_dem.results import _jsonable
-    tmp = out / "meta.json.tmp"
-    tmp.write_text(json.dumps(meta, indent=2, default=_jsonable))
-    os.replace(tmp, out / "meta.json")
+    atomic_json(out / "meta.json", meta)
 
 
 def state_from_run(run_dir: Path, stage: str) -> dict:

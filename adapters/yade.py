@@ -11,10 +11,12 @@ ARCHITECTURE.md and the engines notes):
 | coulomb | `frictionAngle = phi` on discs, `wall_phi` on walls (the pair takes min) |
 | no coulomb | `frictionAngle = 90 deg` (tan = 1.6e16: no slip) |
 | gravity | `NewtonIntegrator(gravity=(0, -g, 0))`, otherwise `(0, 0, 0)`; `damping = 0` always |
+| rolling_resistance (model viscous) | `ViscElMat(mR, mRtype=1)`: YADE 2023.02a computes -mR abs(Fn) w_rel (its `normalized()` result is discarded); discs mR = mu_r, walls mR so that 2/(1/mR + 1/mR_w) = wall_mu_r |
 | discs (C1) | `sphere()` with `blockedDOFs = 'zXY'`, mass rho pi R^2 t and inertia m R^2/2 set explicitly |
 | walls | `utils.wall(point, axis, sense)`, axis-aligned, moved kinematically through `state.vel` |
 | servo (C11) | one PyRunner after the forces and before Newton: v = G (F_target - abs(F.n)) clipped, as ours |
 | initial velocities | half-step v(-dt/2) from the reference's F(0) (YADE's state.vel is v(n-1/2)) |
+| stages | `STAGES` from `reference_dem.stages.plan_stages` (steps, check_every, criteria, on_timeout), run by `control()`; `yade_stages.csv` logs each end; on_timeout = fail stops the run there and the reader fails it |
 
 Refused before any file is written: cohesion, incremental normal spring, tension allowed,
 lever 'radius' with a tangential spring, frictional walls (YADE's wall lever R - overlap differs),
@@ -25,13 +27,14 @@ adds back the viscous part of sticking contacts, computed as YADE computes it.
 """
 from __future__ import annotations
 
-import csv
-import math
 from pathlib import Path
 
 import numpy as np
 
-from reference_dem.errors import ResultError, UnsupportedEffectError
+from reference_dem import effects
+from reference_dem.errors import ResultError
+
+from reference_dem.stages import plan_stages, stage_reports
 
 from .external import fmt as _f, wall_axis, ExternalAdapter, Profile
 
@@ -45,30 +48,13 @@ def _axis(wall) -> tuple[int, int]:
 
 class YadeAdapter(ExternalAdapter):
     name = "yade"
-    supported_effects = frozenset({"gravity", "normal_spring", "tangential_spring", "dashpots", "coulomb"})
+    supported_effects = frozenset({"gravity", "normal_spring", "tangential_spring", "dashpots", "coulomb",
+                                   "rolling_resistance"})
 
     def check(self, case) -> None:
+        # the effects' own declarations for YADE (reference_dem/effects/*.py, SPEC.engines["yade"]), all at once
+        effects.check_engine(case, self.name)
         super().check(case)
-        ns = case.effects["normal_spring"].params
-        if ns["form"] != "total":
-            raise UnsupportedEffectError(self.name, "normal_spring.form = incremental",
-                                         "ViscElPhys uses the total overlap")
-        if ns["tension"] != "clip":
-            raise UnsupportedEffectError(self.name, "normal_spring.tension = allow",
-                                         "ViscElPhys always clips a tensile normal force")
-        if case.has("tangential_spring") and case.param("tangential_spring", "lever") != "contact_point":
-            raise UnsupportedEffectError(self.name, "tangential_spring.lever = radius",
-                                         "YADE's lever arm is R - overlap/2 (set lever = \"contact_point\")")
-        if case.has("coulomb"):
-            c = case.effects["coulomb"].params
-            if c["cohesion"] > 0 or c["wall_cohesion"] > 0:
-                raise UnsupportedEffectError(self.name, "coulomb.cohesion", "ViscElPhys has no cohesion C")
-            if c["wall_phi_deg"] > 0:
-                raise UnsupportedEffectError(self.name, "coulomb.wall_phi_deg > 0",
-                                             "YADE's wall-contact lever arm is R - overlap, not R - overlap/2")
-        elif case.has("tangential_spring") and case.walls:
-            raise UnsupportedEffectError(self.name, "tangential_spring without coulomb, with walls",
-                                         "walls would stick with YADE's wall lever R - overlap")
         for w in case.walls:
             _axis(w)
 
@@ -123,10 +109,17 @@ def script(case) -> str:
               f"PHI = math.radians({_f(phi)})", "PHI_W = 0.0"]
     else:
         L += ["# no coulomb: no slip (friction angle 90 deg)", "PHI = math.pi / 2", "PHI_W = math.pi / 2"]
-    L += ["dmat = O.materials.append(ViscElMat(kn=2 * KN, ks=2 * KT, cn=2 * CN, cs=2 * CT, frictionAngle=PHI, "
-          "density=RHO, label='disc'))",
-          "wmat = O.materials.append(ViscElMat(kn=2 * KN, ks=2 * KT, cn=2 * CN, cs=2 * CT, frictionAngle=PHI_W, "
-          "density=RHO, label='wall'))", "", "# walls (ids 0 .. NW-1): infinite, axis-aligned, moved kinematically",
+    roll = ""
+    if "rolling_resistance" in effects.in_step(case):      # model viscous (checked): YADE's mRtype 1 as it computes
+        from reference_dem.effects.rolling_resistance import yade_wall_mr
+        L += ["# rolling_resistance (model viscous): torque -mR |Fn| w_rel; pairs combine 2/(1/mR1 + 1/mR2)",
+              f"MR = {_f(case.param('rolling_resistance', 'mu_r'))}",
+              f"MR_W = {_f(yade_wall_mr(case) if case.walls else 0.0)}"]
+        roll = ", mR=MR, mRtype=1"
+    L += [f"dmat = O.materials.append(ViscElMat(kn=2 * KN, ks=2 * KT, cn=2 * CN, cs=2 * CT, frictionAngle=PHI, "
+          f"density=RHO{roll}, label='disc'))",
+          f"wmat = O.materials.append(ViscElMat(kn=2 * KN, ks=2 * KT, cn=2 * CN, cs=2 * CT, frictionAngle=PHI_W, "
+          f"density=RHO{roll.replace('MR', 'MR_W', 1)}, label='wall'))", "", "# walls (ids 0 .. NW-1): infinite, axis-aligned, moved kinematically",
           "WALLS = []"]
     for w in case.walls:
         axis, sense = _axis(w)
@@ -156,9 +149,11 @@ def script(case) -> str:
           "    O.bodies.append(b)", ""]
     # stages
     names = [w.name for w in case.walls]
-    L.append("# stages: wall motions (fixed / velocity / servo C11) and stop criteria, as in the case")
+    L.append("# stages (reference_dem.stages.StagePlan): wall motions (fixed / velocity / servo C11), stop criteria,")
+    L.append("# check cadence, length in steps and on_timeout ('fail': the run stops at that stage's end)")
     L.append("STAGES = [")
-    for st in case.stages:
+    for plan in plan_stages(case):
+        st = plan.stage
         motions = []
         for k, name in enumerate(names):
             m = st.walls[name]
@@ -172,12 +167,11 @@ def script(case) -> str:
         until = {}
         for c, v in st.until.items():
             until[c] = {names.index(kk): float(vv) for kk, vv in v.items()} if c == "wall_force_above" else float(v)
-        steps = int(math.ceil(st.duration / case.dt - 1e-9))
-        L.append(f"    dict(name={st.name!r}, steps={steps}, check_every={st.check_every}, until={until!r},")
-        L.append(f"         motions=[{', '.join(motions)}]),")
+        L.append(f"    dict(name={st.name!r}, steps={plan.steps}, check_every={plan.check_every}, until={until!r},")
+        L.append(f"         fail={plan.fails_on_timeout!r}, motions=[{', '.join(motions)}]),")
     L.append("]")
     axial = [names.index(x) for x in case.specimen["axial"]] if case.specimen else None
-    L += [f"AXIAL = {axial!r}", f"SERIES_EVERY = {case.series_every}", f"SNAPSHOT_EVERY = {case.snapshot_every}", ""]
+    L += [f"AXIAL = {axial!r}", f"SERIES_EVERY = {plan.series_every}", f"SNAPSHOT_EVERY = {plan.snapshot_every}", ""]
     has_servo = any(m.kind == "servo" for st in case.stages for m in st.walls.values())
     L.append(_CONTROL)
     L.append(_SERVO if has_servo else _NO_SERVO)
@@ -198,7 +192,7 @@ def script(case) -> str:
 
 _CONTROL = r'''
 import csv as _csv
-OUT = {k: open('yade_%s.csv' % k, 'w', newline='') for k in ('series', 'snapshots', 'bodies', 'contacts')}
+OUT = {k: open('yade_%s.csv' % k, 'w', newline='') for k in ('series', 'snapshots', 'bodies', 'contacts', 'stages')}
 W = {k: _csv.writer(f) for k, f in OUT.items()}
 W['series'].writerow(['iter', 't', 'stage'] + ['w%d_%s' % (k, c) for k in range(NW) for c in ('x', 'y', 'fx', 'fy')]
                      + ['n_contacts', 'e_kin_trans', 'e_kin_rot', 'e_spring_n', 'e_spring_t'])
@@ -206,6 +200,7 @@ W['snapshots'].writerow(['snapshot', 'iter', 't', 'stage', 'label'])
 W['bodies'].writerow(['snapshot', 'id', 'x', 'y', 'r', 'vx_half', 'vy_half', 'wz_half', 'fx', 'fy', 'tz', 'mass',
                       'inertia', 'theta'])
 W['contacts'].writerow(['snapshot', 'id1', 'id2', 'nx', 'ny', 'pen', 'fnx', 'fny', 'fsx', 'fsy', 'visc_x', 'visc_y'])
+W['stages'].writerow(['stage', 'iter', 'met'])
 TOTAL_STEPS = sum(s['steps'] for s in STAGES)
 S = dict(stage=0, start=0, snap=0, done=False, h0=None)
 R = lambda x: repr(float(x))
@@ -285,7 +280,7 @@ def snapshot(it, label):
             v2 = b2.state.vel + b2.state.angVel.cross(c - b2.state.pos)
             rel = v1 - v2
             vs = rel - n * n.dot(rel)
-            visc = -vs * ph.cs        # force on id2 (id1 gets the opposite)
+            visc = vs * ph.cs         # force on id2 (id1 gets the opposite): the law adds +cs vs to id2's force
         W['contacts'].writerow([k, i.id1, i.id2, R(n[0]), R(n[1]), R(i.geom.penetrationDepth), R(fnv[0]), R(fnv[1]),
                                 R(fs[0]), R(fs[1]), R(visc[0]), R(visc[1])])
     S['snap'] += 1
@@ -327,15 +322,20 @@ def control():
         snapshot(0, 'initial')
     st = STAGES[S['stage']]
     done = it - S['start']
-    ended = False
+    ended = met = False
     if it > 0:
         if done > 0 and it % SERIES_EVERY == 0:
             series_row(it)
         if SNAPSHOT_EVERY and done > 0 and it % SNAPSHOT_EVERY == 0:
             snapshot(it, 'periodic')
-        if done >= st['steps'] or (st['until'] and done > 0 and done % st['check_every'] == 0 and criteria(st)):
-            ended = True
+        met = bool(st['until']) and done > 0 and done % st['check_every'] == 0 and criteria(st)
+        ended = met or done >= st['steps']
     if ended:
+        W['stages'].writerow([S['stage'], it, int(met)])
+        if st['fail'] and not met:      # on_timeout = 'fail' (criteria not met): the run ends here, the reader fails it
+            S['done'] = True
+            O.pause()
+            return
         if it % SERIES_EVERY != 0:
             series_row(it)
         snapshot(it, 'end of %s' % st['name'])
@@ -393,6 +393,16 @@ def read_yade(case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
     if not (engine_dir / "yade_done.txt").exists():
         raise ResultError(f"{engine_dir}: YADE ended without finishing its stages (no yade_done.txt)")
     try:
+        if (engine_dir / "yade_stages.csv").exists() or any(st.until for st in case.stages):
+            ends = [(int(r.iter), bool(r.met)) for r in pd.read_csv(engine_dir / "yade_stages.csv").itertuples()]
+        else:       # output of a script before yade_stages.csv: stages without criteria end at their snapshots
+            snaps = pd.read_csv(engine_dir / "yade_snapshots.csv")
+            ends = [(int(r.iter), False) for r in snaps.itertuples() if str(r.label).startswith("end of ")]
+    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
+        raise ResultError(f"{engine_dir}: unreadable YADE output: {e}") from None
+    # meta.stages; a stage that timed out with on_timeout = 'fail' fails the run here (EngineFailedError)
+    stages = stage_reports(case, ends)
+    try:
         ser = pd.read_csv(engine_dir / "yade_series.csv")
         snaps = pd.read_csv(engine_dir / "yade_snapshots.csv")
         bodies = pd.read_csv(engine_dir / "yade_bodies.csv")
@@ -435,7 +445,7 @@ def read_yade(case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
     run = meta.get("engine_run", {})
     writer.finish("complete", steps=int(ser.iter.iloc[-1]), t_end=float(ser.t.iloc[-1]),
                   wall_time_s=run.get("wall_time_s", nan),
-                  step_time_us=1e6 * run.get("wall_time_s", nan) / max(int(ser.iter.iloc[-1]), 1),
+                  step_time_us=1e6 * run.get("wall_time_s", nan) / max(int(ser.iter.iloc[-1]), 1), stages=stages,
                   energy={"balance_error_J": nan, "balance_error_rel": nan,
                           "note": "YADE's run reports kinetic and spring energies only"})
     return writer.meta

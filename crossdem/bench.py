@@ -15,7 +15,9 @@ Sections of the report (bench.md, bench.json, bench_scaling.png):
 4. the biaxial protocol at 10,000 discs (cases/biaxial10k.toml): the compression stage from the
    reference's prepared state, reference against LIGGGHTS serial and np = 2.
 Wall-clock time, best of repeats, one thread for the reference. Targets (issue 9) are checked in
-the report, not in timed tests.
+the report, not in timed tests. The case files are arguments (the command's ``--case`` and
+``--dense-case``, by default ``cases/biaxial46.toml`` and ``cases/biaxial10k.toml`` of the current
+directory).
 """
 from __future__ import annotations
 
@@ -29,11 +31,12 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-BIAXIAL = ROOT / "cases" / "biaxial46.toml"
+from reference_dem.fileio import atomic_json, atomic_text
+
+from .figures import COLORS, pyplot, save_figure
 
 
-def _without(raw: dict, drop: list[str]) -> dict:
+def without_effects(raw: dict, drop: list[str]) -> dict:
     """The compression case with effects removed; 'servo' and 'motion' stand for the stage's wall motions."""
     raw = json.loads(json.dumps(raw))
     raw["effects"] = {k: v for k, v in raw["effects"].items() if k not in drop}
@@ -54,7 +57,7 @@ VARIANTS = [
 ]
 
 
-def _time_steps(case, steps: int):
+def time_steps(case, steps: int):
     """Time per step (us) of one run of ``steps`` steps from the case's start with its first stage's walls."""
     from reference_dem.engine import Simulation
     sim = Simulation(case)
@@ -65,20 +68,20 @@ def _time_steps(case, steps: int):
     return 1e6 * (time.perf_counter() - t0) / steps, sim
 
 
-def effect_rows(work: Path, steps: int, repeats: int = 7, log=print) -> list[dict]:
-    """Every variant timed ``repeats`` times, round-robin (so that a busy moment of the machine does not
-    fall on one variant only), best of the repeats."""
+def effect_rows(work: Path, case_path: Path, steps: int, repeats: int = 7, log=print) -> list[dict]:
+    """Every variant of the compression of ``case_path`` timed ``repeats`` times, round-robin (so that a
+    busy moment of the machine does not fall on one variant only), best of the repeats."""
     from reference_dem.case import case_from_dict
-    base = _compression_case(work)
+    base = compression_case(work, case_path)
     names = {"gravity": ["gravity"], "dashpots": ["dashpots"], "coulomb": ["coulomb"],
              "tangential_spring": ["tangential_spring"], "servo": ["servo walls"],
              "motion": ["wall motion", "servo walls"]}
-    cases = [case_from_dict(_without(dict(base.raw), drop), source=str(BIAXIAL)) for _, drop in VARIANTS]
+    cases = [case_from_dict(without_effects(dict(base.raw), drop), source=str(case_path)) for _, drop in VARIANTS]
     best = [float("inf")] * len(cases)
     sims = [None] * len(cases)
     for _ in range(repeats):
         for k, case in enumerate(cases):
-            us, sims[k] = _time_steps(case, steps)
+            us, sims[k] = time_steps(case, steps)
             best[k] = min(best[k], us)
     rows = []
     for (label, drop), us, sim in zip(VARIANTS, best, sims):
@@ -91,9 +94,9 @@ def effect_rows(work: Path, steps: int, repeats: int = 7, log=print) -> list[dic
 
 
 # ----------------------------------------------------------------------------- 2. the 46-disc compression
-def _compression_case(work: Path, duration: float | None = None, case_path: Path = BIAXIAL, tag: str = "prep"):
-    """The first branch's compression (phi30) from the reference's prepared state, output thinned; the
-    preparation (deposition, platen, consolidation) runs once per work directory."""
+def compression_case(work: Path, case_path: Path, duration: float | None = None, tag: str = "prep"):
+    """The first branch's compression (phi30) of ``case_path`` from the reference's prepared state, output
+    thinned; the preparation (deposition, platen, consolidation) runs once per work directory and tag."""
     from reference_dem.case import branch_case, case_from_dict, load_case, read_state
     from reference_dem.engine import run_case
     case = load_case(case_path)
@@ -145,15 +148,15 @@ def _difference_timing(ad, opts: dict, case_for, lengths: tuple[int, int], prefi
     return 1e6 * per_step, walls[0] - lengths[0] * per_step
 
 
-def compression_rows(work: Path, engines: list[str], steps: int = 5000, log=print,
+def compression_rows(work: Path, case_path: Path, engines: list[str], steps: int = 5000, log=print,
                      best_so_far=float("inf")) -> list[dict]:
     """Time per step of each engine on the compression. The reference is timed again between the external
     engines' runs, and its row is the best of all its timings (``best_so_far``: those of section 1)."""
-    case = _compression_case(work)
+    case = compression_case(work, case_path)
     ref = [best_so_far]
 
     def time_ref():
-        ref.append(min(_time_steps(case, steps)[0] for _ in range(3)))
+        ref.append(min(time_steps(case, steps)[0] for _ in range(3)))
 
     time_ref()
     rows = [{"engine": "reference", "option": "", "us_per_step": min(ref)}]
@@ -162,8 +165,8 @@ def compression_rows(work: Path, engines: list[str], steps: int = 5000, log=prin
             rows.append({"engine": eng, "option": _option(opts), "us_per_step": float("nan"), "note": str(missing)})
             continue
         # 16000 steps between the two runs, best of three each
-        us, startup = _difference_timing(ad, opts, lambda k: _compression_case(work, k * case.dt), (2000, 18000),
-                                         work / f"{eng}{opts.get('np', '')}", 3)
+        us, startup = _difference_timing(ad, opts, lambda k: compression_case(work, case_path, k * case.dt),
+                                         (2000, 18000), work / f"{eng}{opts.get('np', '')}", 3)
         rows.append({"engine": eng, "option": _option(opts), "us_per_step": us, "startup_s": startup})
         log(f"  {eng} {opts}: {us:.2f} us/step")
         time_ref()
@@ -172,15 +175,15 @@ def compression_rows(work: Path, engines: list[str], steps: int = 5000, log=prin
     return rows
 
 
-def whole_process_rows(work: Path, engines, log=print) -> list[dict]:
+def whole_process_rows(work: Path, case_path: Path, engines, log=print) -> list[dict]:
     """The full compression (to 15 % strain) as a whole process: reference warm and cold, external engines.
 
     Warm: the kernel cache and Python's bytecode cache filled by a first run, best of three. Cold: an
     empty kernel cache (every kernel compiled), once."""
     from reference_dem.case import dump_toml
-    case = _compression_case(work)
+    case = compression_case(work, case_path)
     path = work / "compression.toml"
-    path.write_text(dump_toml(case.raw))
+    atomic_text(path, dump_toml(case.raw))
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     cmd = [sys.executable, "-m", "crossdem.cli", "run", str(path), "--out", str(work / "whole_ref"), "--quiet"]
 
@@ -236,9 +239,7 @@ def scaling_case(n: int, work: Path, duration: float = 1.0):
                "particles": {"x": list(map(float, p.x)), "y": list(map(float, p.y)), "r": list(map(float, p.r)),
                              "vx": v[:, 0].tolist(), "vy": v[:, 1].tolist(), "omega": [0.0] * n},
                "walls": walls, "note": "crossdem bench scaling scene: RSA packing, Gaussian velocities 0.05 m/s"}
-        tmp = state.with_suffix(".tmp")
-        tmp.write_text(json.dumps(doc))
-        os.replace(tmp, state)
+        atomic_text(state, json.dumps(doc))
     raw = {"case": {"name": f"scale{n}"}, "geometry": {"thickness": 0.01}, "material": {"density": 2650.0},
            "particles": {"packing": str(state.resolve())}, "walls": walls,
            "effects": {"normal_spring": {"kn": 1e4}, "tangential_spring": {"kt": 5e3, "lever": "contact_point"},
@@ -284,12 +285,12 @@ def scaling_rows(sizes, work: Path, engines=("liggghts",), log=print, extra_step
     for n in sizes:
         case = scaling_case(n, work)
         path = work / f"scale{n}.toml"
-        path.write_text(dump_toml(case.raw))
+        atomic_text(path, dump_toml(case.raw))
         steps = max(200, min(20000, int(2e7 / n)))
         runs = []
         for _ in range(3):                         # best of three fresh processes
             p = subprocess.run([sys.executable, "-c", SCALING_SCRIPT, str(path), str(steps)], capture_output=True,
-                               text=True, check=True, cwd=ROOT)
+                               text=True, check=True)
             runs.append(json.loads(p.stdout.strip().splitlines()[-1]))
         r = min(runs, key=lambda x: x["ns_per_particle_step"])
         r.update(engine="reference", option="", bytes_per_disc=(r["maxrss_MB"] - r["base_MB"]) * 2 ** 20 / n)
@@ -314,25 +315,22 @@ def scaling_rows(sizes, work: Path, engines=("liggghts",), log=print, extra_step
     return rows
 
 
-BIAXIAL10K = ROOT / "cases" / "biaxial10k.toml"
-
-
-def dense_rows(work: Path, engines, log=print, case_path: Path = BIAXIAL10K, steps: int = 1000,
+def dense_rows(work: Path, case_path: Path, engines, log=print, steps: int = 1000,
                extra_steps: int = 2000) -> list[dict]:
-    """The biaxial protocol at scale: the compression stage of ``case_path`` (default 10,000 discs) from
+    """The biaxial protocol at scale: the compression stage of ``case_path`` (biaxial10k: 10,000 discs) from
     the reference's prepared state (prepared once per work directory, about 100 s at 10,000 discs).
     Reference: best of three fresh runs of ``steps`` steps; LIGGGHTS serial and np = 2: the difference
     of two run lengths ``extra_steps`` apart, best of two."""
     tag = f"prep_{case_path.stem}"
-    case = _compression_case(work, case_path=case_path, tag=tag)
+    case = compression_case(work, case_path, tag=tag)
     n = case.particles.n
-    us = min(_time_steps(case, steps)[0] for _ in range(3))
+    us = min(time_steps(case, steps)[0] for _ in range(3))
     rows = [{"engine": "reference", "option": "", "N": n, "us_per_step": us, "ns_per_particle_step": 1e3 * us / n}]
     log(f"  reference, {case_path.name}: {rows[-1]['ns_per_particle_step']:.1f} ns/particle-step")
     for eng, ad, opts, missing in _external_engines(engines, only=("liggghts",)):
         if missing is not None:
             continue
-        us, _ = _difference_timing(ad, opts, lambda k: _compression_case(work, k * case.dt, case_path, tag),
+        us, _ = _difference_timing(ad, opts, lambda k: compression_case(work, case_path, k * case.dt, tag),
                                    (200, 200 + extra_steps),
                                    work / f"dense_{case_path.stem}_{eng}{opts.get('np', '')}", 2)
         rows.append({"engine": eng, "option": _option(opts), "N": n, "us_per_step": us,
@@ -341,7 +339,7 @@ def dense_rows(work: Path, engines, log=print, case_path: Path = BIAXIAL10K, ste
     return rows
 
 
-def _targets(comp, whole, scale, effects, dense=None) -> list[tuple[str, str, str]]:
+def targets(comp, whole, scale, effects, dense=None) -> list[tuple[str, str, str]]:
     """(target, measured, met) rows of issue 9's targets."""
     ref = next(r["us_per_step"] for r in comp if r["engine"] == "reference")
     out = []
@@ -398,34 +396,37 @@ def _yes(ok: bool) -> str:
     return "yes" if ok else "**no**"
 
 
-def run_bench(out: Path, steps: int = 20000, engines=("reference", "yade", "liggghts"),
-              sizes=(1000, 10000, 100000), log=print, dense: bool = True) -> dict:
+def run_bench(out: Path, case_path: Path, steps: int = 20000, engines=("reference", "yade", "liggghts"),
+              sizes=(1000, 10000, 100000), log=print, dense_case: Path | None = None) -> dict:
+    """Every section into ``out`` (bench.md, bench.json, bench_scaling.png; runs under ``out/work``):
+    sections 1-2 on the compression of ``case_path`` (biaxial46), section 4 on ``dense_case``
+    (biaxial10k; None: no section 4)."""
     out.mkdir(parents=True, exist_ok=True)
     work = out / "work"
     work.mkdir(exist_ok=True)
     machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
                f"Python {platform.python_version()}, numba {__import__('numba').__version__}")
     log("1. cost of each effect (46-disc compression)")
-    effects = effect_rows(work, min(steps, 5000), repeats=15, log=log)
+    effects = effect_rows(work, case_path, min(steps, 5000), repeats=15, log=log)
     log("2. the 46-disc compression")
-    comp = compression_rows(work, list(engines), log=log, best_so_far=effects[0]["us_per_step"])
-    whole = whole_process_rows(work, list(engines), log)
+    comp = compression_rows(work, case_path, list(engines), log=log, best_so_far=effects[0]["us_per_step"])
+    whole = whole_process_rows(work, case_path, list(engines), log)
     log("3. scaling with N")
     scale = scaling_rows(sizes, work, [e for e in engines if e != "reference"], log)
     dense_r = []
-    if dense:
-        log("4. the biaxial protocol at 10,000 discs (cases/biaxial10k.toml; the preparation runs once, ~100 s)")
-        dense_r = dense_rows(work, [e for e in engines if e != "reference"], log)
-    targets = _targets(comp, whole, scale, effects, dense_r)
+    if dense_case is not None:
+        log(f"4. the biaxial protocol at 10,000 discs ({dense_case}; the preparation runs once, ~100 s)")
+        dense_r = dense_rows(work, dense_case, [e for e in engines if e != "reference"], log)
+    rows = targets(comp, whole, scale, effects, dense_r)
     report = {"machine": machine, "effects": effects, "compression": comp, "whole_process": whole,
               "scaling": scale, "dense": dense_r,
-              "targets": [{"target": a, "measured": b, "met": c} for a, b, c in targets]}
+              "targets": [{"target": a, "measured": b, "met": c} for a, b, c in rows]}
     ref = next(r["us_per_step"] for r in comp if r["engine"] == "reference")
     report["ratios"] = {f"{r['engine']} {r.get('option', '')}".strip(): r["us_per_step"] / ref for r in comp
                         if r["engine"] != "reference" and r["us_per_step"] == r["us_per_step"]}
     md = ["# crossdem bench", "", f"Machine: {machine}", "", "## Targets", "", "| target | measured | met |",
           "|---|---|---|"]
-    md += [f"| {a} | {b} | {c} |" for a, b, c in targets]
+    md += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     md += ["", "## 1. Cost of each effect (46-disc compression, phi = 30 deg, from the shared initial state)", "",
            "| variant | us/step | contacts at the end | the step computes |", "|---|---|---|---|"]
     md += [f"| {r['variant']} | {r['us_per_step']:.3f} | {r['contacts']} | {r['step_computes']} |" for r in effects]
@@ -454,24 +455,21 @@ def run_bench(out: Path, steps: int = 20000, engines=("reference", "yade", "ligg
                "|---|---|---|---|"]
         md += [f"| {r['engine']} | {r['option']} | {r['us_per_step']:.1f} | {r['ns_per_particle_step']:.1f} |"
                for r in dense_r]
-    tmp = out / "bench.json.tmp"
-    tmp.write_text(json.dumps(report, indent=2))
     _plot(scale, comp, out / "bench_scaling.png", dense_r)
-    (out / "bench.md").write_text("\n".join(md) + "\n")
-    os.replace(tmp, out / "bench.json")
+    atomic_text(out / "bench.md", "\n".join(md) + "\n")
+    atomic_json(out / "bench.json", report, indent=2)          # last: its presence means the report is whole
     log(f"report: {out / 'bench.md'}")
     return report
 
 
 def _plot(scale, comp, path: Path, dense=()):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
     series = {}
     for r in scale:
         series.setdefault(f"{r['engine']} {r['option']}".strip(), []).append((r["N"], r["us_per_step"]))
-    styles = {"reference": ("o-", "k"), "liggghts": ("s-", "tab:blue"), "liggghts np=2": ("s--", "tab:cyan")}
+    styles = {"reference": ("o-", COLORS["reference"]), "liggghts": ("s-", COLORS["liggghts"]),
+              "liggghts np=2": ("s--", "tab:cyan")}
     for name, pts in series.items():
         pts.sort()
         st, col = styles.get(name, ("^-", None))
@@ -491,5 +489,4 @@ def _plot(scale, comp, path: Path, dense=()):
     ax.legend(fontsize=7)
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)

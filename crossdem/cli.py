@@ -6,6 +6,7 @@
     crossdem sweep CASE --out DIR [--axes dt,rate,count,form,precision] [--engines reference,yade]
     crossdem stability --out DIR [--engines reference,yade,liggghts] [--cases PATTERN,...]
     crossdem stiffness CASE --out DIR [--factors 1,10,100] [--seeds 1,2,3,4]
+    crossdem reports [--out reports] [--work runs/reports] [--only compare,sweep,stability,bench] [--quiet]
 
 Exit status: 0 done, 1 the run failed (engine error, blow-up), 2 bad input (nothing written).
 """
@@ -18,11 +19,12 @@ from pathlib import Path
 
 from reference_dem.errors import (CaseError, CrossdemError, EngineMissingError, TimeStepError,
                                   UnsupportedEffectError)
+from reference_dem.progress import Progress as StageProgress
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 
-class Progress:
+class Progress(StageProgress):
     """One line on stderr, refreshed at most every `every` seconds."""
 
     def __init__(self, every: float = 1.0, stream=None, quiet: bool = False):
@@ -30,7 +32,7 @@ class Progress:
         self.last = 0.0
         self.t0 = time.perf_counter()
 
-    def __call__(self, sim, stage, done, total):
+    def step(self, sim, stage, done, total):
         now = time.perf_counter()
         if self.quiet or (now - self.last < self.every and done < total):
             return
@@ -75,6 +77,8 @@ def _parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check", help="validate a case file and print what its step computes")
     c.add_argument("case")
     c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    c.add_argument("--show-step", nargs="?", const="", default=None, metavar="STAGE",
+                   help="print the generated step module of STAGE ('stage' or 'branch/stage'; default: the first)")
     cp = sub.add_parser("compare", help="run a case on several engines and judge whether they agree",
                         description="Runs CASE on each engine (reusing finished runs of the same case and engine "
                                     "version), compares them and writes report.html, report.md, verdicts.csv. "
@@ -83,20 +87,25 @@ def _parser() -> argparse.ArgumentParser:
     cp.add_argument("case")
     cp.add_argument("--engines", default="reference,yade,liggghts",
                     help="comma-separated, the first is the reference of the pairs (default: reference,yade,liggghts)")
-    cp.add_argument("--out", default=None, help="report directory (default: reports/compare/<case name>)")
+    cp.add_argument("--out", default=None, help="report directory (default: runs/compare/<case name>; the report of record: crossdem reports)")
     cp.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     cp.add_argument("--seeds", default=None, help="ensemble seeds, e.g. 1,2,3,4 (default: the case's [compare] seeds)")
     b = sub.add_parser("bench", help="time per step of the reference engine (writes a report)")
-    b.add_argument("--out", default="reports/bench", help="report directory (default: reports/bench)")
+    b.add_argument("--out", default="runs/bench", help="report directory (default: runs/bench; the report of record: crossdem reports)")
     b.add_argument("--steps", type=int, default=20000, help="timed steps per configuration")
     b.add_argument("--engines", default="reference,yade,liggghts", help="engines to time beside the reference")
     b.add_argument("--sizes", default="1000,10000,100000", help="disc counts of the scaling section")
     b.add_argument("--no-dense", action="store_true",
                    help="skip section 4, the biaxial protocol at 10,000 discs (its preparation takes ~100 s)")
+    b.add_argument("--case", default="cases/biaxial46.toml",
+                   help="the 46-disc compression case of sections 1-2 (default: cases/biaxial46.toml)")
+    b.add_argument("--dense-case", default="cases/biaxial10k.toml",
+                   help="the case of section 4 (default: cases/biaxial10k.toml)")
     st = sub.add_parser("stability", help="run the hard cases (cases/hard) on every engine: stable / refused / failed",
                         description="Run every hard case on every engine and write stability.csv, .md, .json, .png "
                                     "to --out. Exit 1 only if the reference fails a criterion.")
     st.add_argument("--out", required=True, help="report directory")
+    st.add_argument("--suite", default="cases/hard", help="directory of the hard cases (default: cases/hard)")
     st.add_argument("--engines", default=None, help="comma-separated (default: every engine of adapters.ENGINES)")
     st.add_argument("--cases", default=None, help="comma-separated parts of case file names (default: all)")
     st.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -115,6 +124,8 @@ def _parser() -> argparse.ArgumentParser:
     sf.add_argument("--force", action="store_true", help="allow factors above 100")
     from .sweep import add_parser as _add_sweep_parser
     _add_sweep_parser(sub)
+    from .records import add_parser as add_reports_parser
+    add_reports_parser(sub)
     return ap
 
 
@@ -194,19 +205,29 @@ def cmd_check(args) -> int:
     print(f"case '{case.name}': {case.particles.n} discs, {len(case.walls)} walls, {len(case.stages)} stage(s)")
     print("step computes: " + "; ".join(plan(case).effects()))
     print(f"dt = {case.dt:g} s, estimated critical step {dt_crit:.4g} s ({detail}): ratio {case.dt / dt_crit:.3f}")
+    if args.show_step is not None:
+        from reference_dem.assemble import stage_plans, step_source
+        plans = stage_plans(case)
+        name = args.show_step or next(iter(plans))
+        if name not in plans:
+            _error(f"--show-step {name!r}: no such stage; stages: " + ", ".join(plans))
+            return EXIT_BAD_INPUT
+        print(f"# step of stage '{name}':")
+        print(step_source(plans[name]), end="")
     return EXIT_OK
 
 
 def cmd_compare(args) -> int:
     from adapters import ENGINES, get_adapter
     from reference_dem.case import load_case
-    from .compare import compare
+    from .compare import compare, verification_cases
     overrides = list(args.overrides)
     if args.seeds:
         overrides.append(f"compare.seeds=[{args.seeds}]")
     engines = [e.strip() for e in args.engines.split(",") if e.strip()]
     try:
         case = load_case(args.case, overrides)
+        verification_cases()
         for e in engines:
             adapter = get_adapter(e)
             adapter.check(case)
@@ -215,7 +236,7 @@ def cmd_compare(args) -> int:
     except (CaseError, UnsupportedEffectError, EngineMissingError) as e:
         _error(f"{e} (engines known: {', '.join(sorted(ENGINES))})")
         return EXIT_BAD_INPUT
-    out = Path(args.out) if args.out else Path("reports") / "compare" / case.name
+    out = Path(args.out) if args.out else Path("runs") / "compare" / case.name
     try:
         code, _ = compare(case, engines, out, overrides)
     except CrossdemError as e:
@@ -226,8 +247,14 @@ def cmd_compare(args) -> int:
 
 def cmd_bench(args) -> int:
     from .bench import run_bench
-    run_bench(Path(args.out), steps=args.steps, engines=[e for e in args.engines.split(",") if e],
-              sizes=[int(n) for n in args.sizes.split(",") if n], dense=not args.no_dense)
+    for path, option in ((args.case, "--case"), (None if args.no_dense else args.dense_case, "--dense-case")):
+        if path is not None and not Path(path).is_file():
+            _error(f"case file '{path}' not found (relative to {Path.cwd()}): run from the repository root or "
+                   f"pass {option} FILE")
+            return EXIT_BAD_INPUT
+    run_bench(Path(args.out), Path(args.case), steps=args.steps, engines=[e for e in args.engines.split(",") if e],
+              sizes=[int(n) for n in args.sizes.split(",") if n],
+              dense_case=None if args.no_dense else Path(args.dense_case))
     return EXIT_OK
 
 
@@ -236,12 +263,16 @@ def cmd_stability(args) -> int:
     from .stability import exit_status, run_suite, suite_cases
     engines = [e for e in (args.engines or ",".join(ENGINES)).split(",") if e]
     unknown = [e for e in engines if e not in ENGINES]
-    cases = suite_cases(args.cases)
+    if not Path(args.suite).is_dir():
+        _error(f"hard-case directory '{args.suite}' not found (relative to {Path.cwd()}): run from the repository "
+               "root or pass --suite DIR")
+        return EXIT_BAD_INPUT
+    cases = suite_cases(Path(args.suite), args.cases)
     if unknown or not cases:
         _error(f"unknown engine(s) {', '.join(unknown)}: one of {', '.join(ENGINES)}" if unknown
-               else f"no hard case matches '{args.cases}'")
+               else f"no hard case in '{args.suite}' matches '{args.cases}'")
         return EXIT_BAD_INPUT
-    verdicts = run_suite(Path(args.out), engines, cases, quiet=args.quiet, jobs=max(args.jobs, 1),
+    verdicts = run_suite(Path(args.out), cases, engines, quiet=args.quiet, jobs=max(args.jobs, 1),
                          max_stage_steps=100_000 if args.quick else None)
     print((Path(args.out) / "stability.md").read_text().split("## Details")[0].rstrip())
     print(f"results in {args.out}")
@@ -273,9 +304,14 @@ def cmd_sweep(args) -> int:
     return cli_sweep(args)
 
 
+def cmd_reports(args) -> int:
+    from .records import cli_reports
+    return cli_reports(args)
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    return {"run": cmd_run, "check": cmd_check, "bench": cmd_bench, "compare": cmd_compare,
+    return {"reports": cmd_reports, "run": cmd_run, "check": cmd_check, "bench": cmd_bench, "compare": cmd_compare,
             "stability": cmd_stability, "stiffness": cmd_stiffness, "sweep": cmd_sweep}[args.command](args)
 
 

@@ -10,43 +10,39 @@ Two kinds of evidence, kept apart, because granular assemblies are chaotic:
   k = 2, i.e. about 95 %), with s the spread between packings of one engine.
 Plus the contact-level verification: the two-disc impact and the disc on a floor for every
 engine beside the analytic answers. Exit status: 0 agree, 3 disagree (1 run failed, 2 bad input).
+The quantities compared, their tolerance kind ([compare] key, relative or absolute), which are decisive
+on one packing and which a rigid-limit engine is compared on: ``reference_dem.quantities``.
 """
 from __future__ import annotations
 
 import html
 import json
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from reference_dem import quantities
+from reference_dem.fileio import atomic_text, jsonable, read_json
+
+from .figures import COLORS, pyplot, save_figure
+
 EXIT_AGREE, EXIT_DISAGREE = 0, 3
-DILATANCY_RATE_ATOL = 0.1         # -d eps_v/d eps1 (no [compare] key yet)
-QUANTITIES = ["peak_stress_ratio", "eps1_at_peak", "eps_v_at_peak", "eps_v_end", "coordination_start",
-              "fabric_a_peak", "fabric_theta_peak_deg", "a_n_peak", "a_t_peak", "dilatancy_rate"]
+QUANTITIES = quantities.COMPARED          # the registry's compared quantities (reference_dem.quantities)
 
 
 def rigid_limit_quantities(engine: str):
     """None for an engine with the case's contact law; for a rigid-contact engine (pymunk: no Kn, Kt, dashpots)
-    the quantities it is compared on, those that do not depend on the contact stiffness."""
+    the quantities it is compared on, those that do not depend on the contact stiffness (the registry's
+    ``rigid`` ones)."""
     from adapters import ENGINES
     cls = ENGINES.get(engine)
-    return tuple(cls.rigid_independent) if getattr(cls, "rigid_limit", False) else None
+    return quantities.names("compare", rigid_limit=True) if getattr(cls, "rigid_limit", False) else None
 
 
 def engine_label(engine: str) -> str:
     return f"{engine} (rigid limit)" if rigid_limit_quantities(engine) is not None else engine
-
-
-def dilatancy_rate(spec) -> float:
-    """-d eps_v / d eps1 (positive: dilation), least squares over the last two thirds of the eps1 range."""
-    e1, ev = spec.eps1.to_numpy(dtype=float), spec.eps_v.to_numpy(dtype=float)
-    sel = np.isfinite(e1) & np.isfinite(ev) & (e1 >= np.nanmax(e1) / 3.0)
-    if sel.sum() < 3:
-        return float("nan")
-    return float(-np.polyfit(e1[sel], ev[sel], 1)[0])
 
 
 @dataclass
@@ -63,15 +59,13 @@ class Verdict:
 
 
 # ----------------------------------------------------------------------------- running (or reusing)
-def _same_run(meta_path: Path, case, engine: str, version: str | None) -> bool:
-    if not meta_path.exists():
+def same_run(meta_path: Path, case, engine: str, version: str | None) -> bool:
+    """Whether ``meta_path`` is the meta of a complete run of this case (as run) on this engine and version
+    (None: any version)."""
+    meta = read_json(meta_path)
+    if not isinstance(meta, dict):
         return False
-    try:
-        meta = json.loads(meta_path.read_text())
-    except ValueError:
-        return False
-    from reference_dem.results import _jsonable
-    same_case = json.loads(json.dumps(dict(case.raw), default=_jsonable)) == meta.get("case")
+    same_case = json.loads(json.dumps(dict(case.raw), default=jsonable)) == meta.get("case")
     return (meta.get("status") == "complete" and same_case and meta.get("engine", {}).get("name") == engine
             and (version is None or meta.get("engine", {}).get("version") == version))
 
@@ -91,14 +85,14 @@ def run_or_reuse(case, engine: str, out: Path, log=print) -> dict:
     dirs = {n: (out / n if case.branches else out) for n in names}
     reusable = True
     if case.branches:
-        reusable = _same_run(out / "prepare" / "meta.json", case, "reference", None)
+        reusable = same_run(out / "prepare" / "meta.json", case, "reference", None)
         if reusable:
             state = read_state(out / "initial_state.json")
             for b in case.branches:
                 bc = branch_case(case, b, state, state_path=(out / "initial_state.json").resolve())
-                reusable &= _same_run(out / b.name / "meta.json", bc, engine, version)
+                reusable &= same_run(out / b.name / "meta.json", bc, engine, version)
     else:
-        reusable = _same_run(out / "meta.json", case, engine, version)
+        reusable = same_run(out / "meta.json", case, engine, version)
     if reusable:
         log(f"  {engine}: reusing the finished runs in {out}")
         return dirs
@@ -109,23 +103,11 @@ def run_or_reuse(case, engine: str, out: Path, log=print) -> dict:
 
 # ----------------------------------------------------------------------------- measuring
 def branch_results(run_dir: Path) -> dict:
-    """Specimen curves, the six points and the summary quantities of one branch run."""
+    """Specimen curves, the six points and the compared quantities of one branch run (its compression stage,
+    measured in memory by ``reference_dem.quantities.measure``)."""
     from reference_dem.results import load_run
-    from .report import _specimen, six_points, snapshot_measures
-    run = load_run(run_dir)
-    spec = _specimen(run)
-    spec = spec[spec.stage == "compression"].reset_index(drop=True) if "stage" in spec else spec
-    snaps = run.snapshots[run.snapshots.stage == "compression"]
-    pts = six_points(spec, snaps)
-    m = snapshot_measures(run, spec)
-    ipk = int(np.nanargmax(spec.ratio))
-    mpk = m[m.snapshot == pts[5]].iloc[0]
-    q = {"peak_stress_ratio": float(spec.ratio.iloc[ipk]), "eps1_at_peak": float(spec.eps1.iloc[ipk]),
-         "eps_v_at_peak": float(spec.eps_v.iloc[ipk]), "eps_v_end": float(spec.eps_v.iloc[-1]),
-         "coordination_start": float(m.coordination.iloc[0]), "fabric_a_peak": float(mpk.a),
-         "fabric_theta_peak_deg": float(mpk.theta_a), "a_n_peak": float(mpk.a_n), "a_t_peak": float(mpk.a_t),
-         "dilatancy_rate": dilatancy_rate(spec)}
-    return {"run": run, "spec": spec, "points": pts, "measures": m, "q": q}
+    m = quantities.measure(load_run(run_dir))
+    return {"run": m.run, "spec": m.spec, "points": m.points, "measures": m.measures, "q": quantities.values(m)}
 
 
 def divergence(run_a, run_b) -> tuple[np.ndarray, np.ndarray]:
@@ -180,18 +162,24 @@ def ensemble_test(a: list[float], b: list[float], k: float) -> tuple[float, floa
 
 
 # ----------------------------------------------------------------------------- contact-level verification
-def verification(engines: list[str], out: Path, log=print) -> list[dict]:
-    """The two-disc impact and the disc on a floor on every engine, against the analytic answers."""
-    from reference_dem.analytic import normal_impact, resting_overlap
+def verification_cases(cases_dir="cases") -> tuple:
+    """(two-disc impact, disc on a floor) from ``cases_dir`` (default ``cases`` of the working directory: run
+    from the repository root). Raises CaseError naming a missing file."""
     from reference_dem.case import load_case
-    from reference_dem.results import load_run
-    root = Path(__file__).resolve().parent.parent / "cases"
-    rows = []
+    root = Path(cases_dir)
     # dt = 2e-6 s: the clipped impact's discretisation error in e is about 240 dt (first order, see
     # tests/test_analytic.py), 5e-4 here, within verification_rtol
     impact = load_case(root / "two_disc_impact.toml", ["time.dt=2e-6", "stages.impact.duration=0.005",
                                                        "output.series_every=1", "output.snapshot_every=500"])
-    floor = load_case(root / "disc_on_floor.toml")
+    return impact, load_case(root / "disc_on_floor.toml")
+
+
+def verification(engines: list[str], out: Path, log=print, cases_dir="cases") -> list[dict]:
+    """The two-disc impact and the disc on a floor on every engine, against the analytic answers."""
+    from reference_dem.analytic import normal_impact, resting_overlap
+    from reference_dem.results import load_run
+    rows = []
+    impact, floor = verification_cases(cases_dir)
     m = impact.mass()
     m_star = m[0] * m[1] / (m[0] + m[1])
     kn = impact.param("normal_spring", "kn")
@@ -228,26 +216,8 @@ def verification(engines: list[str], out: Path, log=print) -> list[dict]:
 
 
 # ----------------------------------------------------------------------------- figures
-def _plt():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
-
-
-COLORS = {"reference": "k", "yade": "tab:red", "liggghts": "tab:blue", "pymunk": "tab:green"}
-
-
-def _save(fig, path: Path):
-    plt = _plt()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    os.replace(tmp, path)
-
-
 def fig_overlay(results: dict, branch: str, path: Path):
-    plt = _plt()
+    plt = pyplot()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.5, 7), sharex=True)
     for eng, r in results.items():
         s = r["spec"]
@@ -259,12 +229,12 @@ def fig_overlay(results: dict, branch: str, path: Path):
     a1.legend()
     a1.set_title(f"Fig. 3, all engines, {branch}")
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def fig_fabric(results: dict, branch: str, path: Path, bins: int = 18):
     from reference_dem import measure
-    plt = _plt()
+    plt = pyplot()
     n = len(results)
     fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.8), subplot_kw={"projection": "polar"}, squeeze=False)
     for ax, (eng, r) in zip(axes[0], results.items()):
@@ -278,13 +248,13 @@ def fig_fabric(results: dict, branch: str, path: Path, bins: int = 18):
         ax.set_yticklabels([])
     fig.suptitle(f"Fig. 5 at peak, all engines, {branch}")
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def fig_chains(results: dict, branch: str, path: Path):
     from matplotlib.collections import LineCollection, PatchCollection
     from matplotlib.patches import Circle
-    plt = _plt()
+    plt = pyplot()
     ref = next(iter(results.values()))
     target = ref["q"]["eps1_at_peak"]
     n = len(results)
@@ -308,11 +278,11 @@ def fig_chains(results: dict, branch: str, path: Path):
         ax.set_title(f"{eng}, eps1 = {100 * target:.1f} %", fontsize=9)
     fig.suptitle(f"Force chains at the same strain, {branch}")
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def fig_divergence(curves: dict, r_min: float, path: Path):
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 4))
     for label, (t, d) in curves.items():
         sel = t > 0
@@ -322,11 +292,11 @@ def fig_divergence(curves: dict, r_min: float, path: Path):
     ax.set_title("Same-start divergence")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def fig_ensemble(ens: dict, branch: str, path: Path):
-    plt = _plt()
+    plt = pyplot()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.5, 7), sharex=True)
     grid = np.linspace(0.0, 0.15, 151)
     for eng, members in ens.items():
@@ -346,12 +316,15 @@ def fig_ensemble(ens: dict, branch: str, path: Path):
     a1.legend()
     a1.set_title(f"Ensemble of packings, {branch}")
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 # ----------------------------------------------------------------------------- the whole comparison
-def compare(case, engines: list[str], out: Path, overrides=(), log=print) -> tuple[int, list[Verdict]]:
+def compare(case, engines: list[str], out: Path, overrides=(), log=print,
+            cases_dir="cases") -> tuple[int, list[Verdict]]:
+    """Run (or reuse) and judge; ``cases_dir`` holds the contact-level verification cases."""
     from reference_dem.case import load_case
+    verification_cases(cases_dir)              # a missing verification case: refused before anything is written
     tol = dict(case.compare)
     out.mkdir(parents=True, exist_ok=True)
     branches = [b.name for b in case.branches]
@@ -391,20 +364,12 @@ def compare(case, engines: list[str], out: Path, overrides=(), log=print) -> tup
                                             f"eps1 in [{lo:.3f}, {hi:.3f}]", rms, tol[key],
                                             (rms <= tol[key]) if decisive else None,
                                             "" if decisive else "after the divergence onset: informational"))
-            for qn, key, rel in (("peak_stress_ratio", "peak_ratio_rtol", True),
-                                 ("eps1_at_peak", "eps1_at_peak_atol", False),
-                                 ("eps_v_at_peak", "eps_v_atol", False), ("eps_v_end", "eps_v_atol", False),
-                                 ("coordination_start", "coordination_atol", False),
-                                 ("fabric_a_peak", "fabric_a_atol", False),
-                                 ("fabric_theta_peak_deg", "fabric_theta_atol_deg", False),
-                                 ("a_n_peak", "fabric_a_atol", False), ("a_t_peak", "fabric_a_atol", False),
-                                 ("dilatancy_rate", "dilatancy_rate_atol", False)):
-                if rigid is not None and qn not in rigid:
-                    continue
+            for qn in (QUANTITIES if rigid is None else rigid):
+                qd = quantities.get(qn)
                 va, vc = a["q"][qn], c["q"][qn]
-                diff = abs(va - vc) / abs(va) if rel else abs(va - vc)
-                decisive = qn == "coordination_start"
-                lim = tol.get(key, DILATANCY_RATE_ATOL)
+                diff = qd.difference(va, vc)
+                decisive = qd.single_decisive
+                lim = qd.limit(tol)
                 verdicts.append(Verdict("same-start", b, qn, f"{ref}/{eng}", f"{va:.4g} / {vc:.4g}", diff,
                                         lim, (diff <= lim) if decisive else None,
                                         "" if decisive else "single packing: judged by the ensemble"
@@ -427,7 +392,7 @@ def compare(case, engines: list[str], out: Path, overrides=(), log=print) -> tup
         for b in branches:
             for eng in engines[1:]:
                 rigid = rigid_limit_quantities(eng)
-                for qn in (QUANTITIES if rigid is None else [q for q in QUANTITIES if q in rigid]):
+                for qn in (QUANTITIES if rigid is None else rigid):
                     xa = [r["q"][qn] for r in ens[b][ref]]
                     xc = [r["q"][qn] for r in ens[b][eng]]
                     diff, lim, ok = ensemble_test(xa, xc, tol["ensemble_k"])
@@ -439,7 +404,7 @@ def compare(case, engines: list[str], out: Path, overrides=(), log=print) -> tup
                                             "; rigid limit: the reference at the case's Kn is not rigid, see "
                                             "crossdem stiffness")))
     # contact-level verification
-    ver = verification([e for e in engines if rigid_limit_quantities(e) is None], out, log)
+    ver = verification([e for e in engines if rigid_limit_quantities(e) is None], out, log, cases_dir)
     for row in ver:
         lim = tol["verification_rtol"] + row.get("tolerance", 0.0)     # + the counting resolution of a duration
         verdicts.append(Verdict("verification", row["case"], row["quantity"], row["engine"],
@@ -469,8 +434,8 @@ def compare(case, engines: list[str], out: Path, overrides=(), log=print) -> tup
 
 def write_tables(verdicts, ver, out: Path):
     import pandas as pd
-    pd.DataFrame([v.__dict__ for v in verdicts]).to_csv(out / "verdicts.csv", index=False)
-    pd.DataFrame(ver).to_csv(out / "verification.csv", index=False)
+    atomic_text(out / "verdicts.csv", pd.DataFrame([v.__dict__ for v in verdicts]).to_csv(index=False))
+    atomic_text(out / "verification.csv", pd.DataFrame(ver).to_csv(index=False))
 
 
 def _fmt(x):
@@ -523,11 +488,9 @@ window.addEventListener('load', function () {{
 </script>
 </body></html>
 """
-    tmp = out / "report.html.tmp"
-    tmp.write_text(page)
-    os.replace(tmp, out / "report.html")
+    atomic_text(out / "report.html", page)
     md = [f"# {case.name}: {'engines agree' if agree else 'engines DIFFER'}", "",
           "| kind | branch | quantity | engines | values | difference | tolerance | verdict |", "|---|---|---|---|---|---|---|---|"]
     md += [f"| {v.kind} | {v.branch} | {v.quantity} | {v.engines} | {v.values} | {_fmt(v.difference)} | "
            f"{_fmt(v.tolerance)} | {status[v.passed]} |" for v in verdicts]
-    (out / "report.md").write_text("\n".join(md) + "\n")
+    atomic_text(out / "report.md", "\n".join(md) + "\n")

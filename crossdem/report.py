@@ -1,79 +1,29 @@
 """The biaxial report: the paper's Figs. 3-5, VTK files and a text summary, from run directories.
 
-Everything here reads the common result format (``reference_dem.results.load_run``) and
-measures with ``reference_dem.measure``, so it treats every engine alike. The six points of
-Figs. 4 and 5 (numbered 2-7 as in the paper) follow one stated rule on the stress ratio R(eps1)
-of each run: 2 start; 3 half of the rise R - R0 to the peak; 4 nine tenths of it (pre-peak);
-5 the peak; 6 halfway in eps1 from the peak to the end (softening); 7 the end. Each point is
-the snapshot nearest in step.
+Everything here reads the common result format (``reference_dem.results.load_run``) and measures
+with ``reference_dem.specimen`` (the compression stage, its six points: the rule is in that module)
+and the quantities of ``reference_dem.quantities`` (``names("report")``), so it treats every engine
+alike.
 """
 from __future__ import annotations
 
-import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 
-POINT_NAMES = {2: "start", 3: "half-peak", 4: "pre-peak", 5: "peak", 6: "softening", 7: "end"}
+from reference_dem import quantities
+from reference_dem.fileio import atomic_json, atomic_text
+from reference_dem.specimen import POINT_NAMES, specimen_of_run
 
+from .figures import pyplot, save_figure
 
-def _specimen(run):
-    from reference_dem import measure
-    meta = run.meta
-    normals = {w["name"]: tuple(w["normal"]) for w in meta["walls"]}
-    sp = meta.get("specimen") or {"axial": ["bottom", "top"], "lateral": ["left", "right"]}
-    d_mean = float(2 * run.particles[run.particles.snapshot == 0].r.mean())
-    return measure.specimen_series(run.series, meta["thickness"], axial=tuple(sp["axial"]),
-                                   lateral=tuple(sp["lateral"]), normals=normals, solid_area=meta["solid_area"],
-                                   density=meta["density"], mean_diameter=d_mean)
-
-
-def six_points(spec, snapshots) -> dict[int, int]:
-    """{point number: snapshot index} by the rule of the module docstring."""
-    r = spec.ratio.to_numpy()
-    e1 = spec.eps1.to_numpy()
-    ipk = int(np.nanargmax(r))
-    r0, rpk = r[0], r[ipk]
-    rows = {2: 0, 5: ipk, 7: len(r) - 1}
-    for num, frac in ((3, 0.5), (4, 0.9)):
-        above = np.nonzero(r[:ipk + 1] >= r0 + frac * (rpk - r0))[0]
-        rows[num] = int(above[0]) if above.size else ipk
-    target = 0.5 * (e1[ipk] + e1[-1])
-    rows[6] = ipk + int(np.argmin(np.abs(e1[ipk:] - target)))
-    steps = snapshots.step.to_numpy()
-    return {k: int(snapshots.snapshot.iloc[int(np.argmin(np.abs(steps - spec.step.iloc[row])))])
-            for k, row in sorted(rows.items())}
-
-
-def snapshot_measures(run, spec) -> "object":
-    """Per snapshot: coordination, fabric and force anisotropies, Love stress q/p and the SFF estimate."""
-    import pandas as pd
-    from reference_dem import measure
-    t = run.meta["thickness"]
-    rows = []
-    for _, s in run.snapshots.iterrows():
-        parts, cons = run.snapshot(int(s.snapshot))
-        k = int(np.argmin(np.abs(spec.step.to_numpy() - s.step)))
-        area = float(spec.W.iloc[k] * spec.H.iloc[k])
-        fab = measure.fabric(cons)
-        love = measure.love_stress(cons, parts, area, t)
-        s1, s2, th = measure.principal(love)
-        rows.append({"snapshot": int(s.snapshot), "step": int(s.step), "eps1": float(spec.eps1.iloc[k]),
-                     "ratio": float(spec.ratio.iloc[k]),
-                     "coordination": measure.coordination_number(cons, len(parts)),
-                     "a": fab["a"], "theta_a": fab["theta_a"], "a_n": fab["a_n"], "a_t": fab["a_t"],
-                     "q_over_p_sff": fab["q_over_p_sff"], "q_over_p_love": measure.q_over_p(love),
-                     "love_theta": th})
-    return pd.DataFrame(rows)
+DPI = 110
 
 
 # ----------------------------------------------------------------------------- figures
 def fig3(specs: dict, points: dict, path: Path):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(6.5, 7), sharex=True)
     for (name, spec), color in zip(specs.items(), ("tab:red", "tab:blue", "tab:green", "tab:purple")):
         e1 = 100 * spec.eps1
@@ -90,13 +40,11 @@ def fig3(specs: dict, points: dict, path: Path):
     ax1.legend()
     ax1.set_title("Fig. 3: stress ratio and volumetric strain")
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path, dpi=DPI)
 
 
 def fig4(run, snaps: dict, path: Path, title: str):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from matplotlib.collections import LineCollection, PatchCollection
     from matplotlib.patches import Circle
     fig, axes = plt.subplots(2, 3, figsize=(11, 8))
@@ -123,13 +71,11 @@ def fig4(run, snaps: dict, path: Path, title: str):
         ax.set_yticks([])
     fig.suptitle(f"Fig. 4: particles and contact forces (line width ~ normal force), {title}")
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path, dpi=DPI)
 
 
 def fig5(run, snaps: dict, path: Path, title: str, bins: int = 18):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from reference_dem import measure
     fig, axes = plt.subplots(2, 3, figsize=(11, 7.5), subplot_kw={"projection": "polar"})
     for ax, (num, k) in zip(axes.flat, snaps.items()):
@@ -145,15 +91,7 @@ def fig5(run, snaps: dict, path: Path, title: str, bins: int = 18):
         ax.set_yticklabels([])
     fig.suptitle(f"Fig. 5: directions of force-carrying contacts, {title}")
     fig.tight_layout()
-    _save(fig, path)
-
-
-def _save(fig, path: Path):
-    import matplotlib.pyplot as plt
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path, dpi=DPI)
 
 
 # ----------------------------------------------------------------------------- VTK
@@ -189,50 +127,34 @@ def biaxial_report(case, out, metas: dict) -> dict:
     out = Path(out)
     branches = [b.name for b in case.branches]
     runs = {b: load_run(out / b) for b in branches}
-    specs, points, snaps, measures = {}, {}, {}, {}
-    for b, run in runs.items():
-        spec = _specimen(run)
-        spec = spec[spec.stage == "compression"].reset_index(drop=True) if "stage" in spec else spec
-        snaps[b] = six_points(spec, run.snapshots[run.snapshots.stage == "compression"])
+    measured = {b: quantities.measure(run) for b, run in runs.items()}
+    specs, points, snaps = {}, {}, {}
+    for b, m in measured.items():
+        spec = m.spec
+        snaps[b] = m.points
         steps = spec.step.to_numpy()
-        points[b] = {num: int(np.argmin(np.abs(steps - run.snapshots.step.iloc[k]))) for num, k in snaps[b].items()}
+        points[b] = {num: int(np.argmin(np.abs(steps - m.run.snapshots.step.iloc[k]))) for num, k in snaps[b].items()}
         specs[b] = spec
-        measures[b] = snapshot_measures(run, spec)
-        measures[b].to_csv(out / b / "measures.csv", index=False)
-        spec.to_csv(out / b / "specimen.csv", index=False)
+        atomic_text(out / b / "measures.csv", m.measures.to_csv(index=False))
+        atomic_text(out / b / "specimen.csv", spec.to_csv(index=False))
     fig3(specs, points, out / "fig3_stress_strain.png")
     for b, run in runs.items():
         fig4(run, snaps[b], out / f"fig4_force_chains_{b}.png", b)
         fig5(run, snaps[b], out / f"fig5_contact_directions_{b}.png", b)
         write_vtk(run, out / b / "vtk")
-    prep = load_run(out / "prepare")
-    prep_spec = _specimen(prep)
+    prep_spec = specimen_of_run(load_run(out / "prepare"))
     summary = {}
-    for b, spec in specs.items():
-        m = measures[b]
-        ipk = int(np.nanargmax(spec.ratio))
-        kpk = snaps[b][5]
-        mpk = m[m.snapshot == kpk].iloc[0]
-        comp = spec.inertial_number.to_numpy()
+    for b, m in measured.items():
         meta = runs[b].meta
-        summary[b] = {
-            "phi_deg": meta["effects"]["coulomb"]["phi_deg"],
-            "peak_stress_ratio": float(spec.ratio.iloc[ipk]), "eps1_at_peak": float(spec.eps1.iloc[ipk]),
-            "eps_v_at_peak": float(spec.eps_v.iloc[ipk]), "eps_v_end": float(spec.eps_v.iloc[-1]),
-            "void_ratio_start": float(spec.void_ratio.iloc[0]),
-            "coordination_start": float(m.coordination.iloc[0]),
-            "fabric_a_start": float(m.a.iloc[0]), "fabric_a_peak": float(mpk.a),
-            "fabric_theta_peak_deg": float(mpk.theta_a), "a_n_peak": float(mpk.a_n), "a_t_peak": float(mpk.a_t),
-            "sff_max_abs_diff": float(np.nanmax(np.abs(m.q_over_p_sff - m.q_over_p_love))),
-            "inertial_number_median": float(np.nanmedian(comp)),
-            "energy_balance_error_rel": meta["energy"]["balance_error_rel"],
-            "wall_time_s": meta["wall_time_s"], "step_time_us": meta["step_time_us"],
-        }
+        summary[b] = {"phi_deg": meta["effects"]["coulomb"]["phi_deg"],
+                      **quantities.values(m, quantities.names("report")),
+                      "energy_balance_error_rel": meta["energy"]["balance_error_rel"],
+                      "wall_time_s": meta["wall_time_s"], "step_time_us": meta["step_time_us"]}
     summary["initial_state"] = {"W": float(prep_spec.W.iloc[-1]), "H": float(prep_spec.H.iloc[-1]),
                                 "sigma1_over_sigma3": float(prep_spec.ratio.iloc[-1]),
                                 "void_ratio": float(prep_spec.void_ratio.iloc[-1]),
                                 "wall_time_s": metas["prepare"]["wall_time_s"]}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    atomic_json(out / "summary.json", summary, indent=2)
     lines = [f"# {case.name}: summary", "", f"Initial state: W = {summary['initial_state']['W']:.4f} m, "
              f"H = {summary['initial_state']['H']:.4f} m, sigma1/sigma3 = "
              f"{summary['initial_state']['sigma1_over_sigma3']:.3f}, void ratio e = "
@@ -242,6 +164,6 @@ def biaxial_report(case, out, metas: dict) -> dict:
         lines.append(f"| {key} | " + " | ".join(f"{summary[b][key]:.4g}" for b in branches) + " |")
     lines += ["", "Strains compression-positive (eps_v < 0: dilation). Points of Figs. 4, 5: "
               + ", ".join(f"{k} {v}" for k, v in POINT_NAMES.items()) + "."]
-    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    atomic_text(out / "summary.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
     return summary

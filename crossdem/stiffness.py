@@ -30,17 +30,18 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 
-QUANTITIES = ["peak_stress_ratio", "eps1_at_peak", "eps_v_at_peak", "eps_v_end", "dilatancy_rate",
-              "fabric_a_peak", "coordination_start"]
-LABELS = {"peak_stress_ratio": r"peak $\sigma_1/\sigma_3$", "eps1_at_peak": r"$\varepsilon_1$ at peak",
-          "eps_v_at_peak": r"$\varepsilon_v$ at peak", "eps_v_end": r"$\varepsilon_v$ at the end",
-          "dilatancy_rate": r"dilatancy rate $-d\varepsilon_v/d\varepsilon_1$",
-          "fabric_a_peak": "fabric anisotropy a at peak", "coordination_start": "coordination at the start"}
+from reference_dem import quantities
+from reference_dem.fileio import atomic_text
+
+from .figures import pyplot, save_figure
+
+QUANTITIES = list(quantities.names("stiffness"))  # the table's columns (reference_dem.quantities)
+PANELS = ("peak_stress_ratio", "dilatancy_rate", "fabric_a_peak", "eps1_at_peak", "eps_v_end",
+          "coordination_start")                   # the figure's 2 x 3 panels
 MAX_FACTOR = 100.0
 STEP_COST_US = 6.0        # reference, 46 discs, a step of the compression (for the cost estimate)
 
@@ -80,7 +81,7 @@ def _pymunk_from_state(base_case, state_dir: Path, out: Path, log) -> dict:
     """pymunk's branches from the state a reference run prepared (with the base case's parameters and dt)."""
     from adapters.rigid import PymunkAdapter
     from reference_dem.case import branch_case, dump_toml, read_state
-    from .compare import _same_run
+    from .compare import same_run
     ad = PymunkAdapter()
     version = ad.profile().version()
     state_path = (state_dir / "initial_state.json").resolve()
@@ -89,7 +90,7 @@ def _pymunk_from_state(base_case, state_dir: Path, out: Path, log) -> dict:
     for b in base_case.branches:
         bc = branch_case(base_case, b, state, state_path=state_path)
         d = out / b.name
-        if not _same_run(d / "meta.json", bc, "pymunk", version):
+        if not same_run(d / "meta.json", bc, "pymunk", version):
             log(f"  pymunk: {bc.name} from {state_path} into {d}")
             ad.run_one(bc, d, command=["crossdem", "stiffness"], case_text=dump_toml(bc.raw))
         dirs[b.name] = d
@@ -149,9 +150,7 @@ def stiffness_study(case_path, out: Path, factors=(1.0, 10.0, 100.0), seeds=None
                 rows.append({"engine": "pymunk", "start": f"x{f_state:g}", "factor": math.inf, "kn": math.inf,
                              "dt": base.dt, "seed": seed, "branch": b.name, "prepared": True, **q})
     df = pd.DataFrame(rows)
-    tmp = out / "stiffness.csv.tmp"
-    df.to_csv(tmp, index=False)
-    os.replace(tmp, out / "stiffness.csv")
+    atomic_text(out / "stiffness.csv", df.to_csv(index=False))
     write_table(df, case, out)
     plot(df, case, out / "stiffness.png")
     log(f"stiffness study written to {out}")
@@ -191,22 +190,19 @@ def write_table(df, case, out: Path):
     lines += ["", "Explicit-servo loop gains per wall contact (reference): "
               + "; ".join(f"x{f:g}: G Cn = {r.G_cn:.2g}, G Kn dt = {r.G_kn_dt:.2g}, dt = {r['dt']:.3g} s"
                           for f, r in gains.iterrows())]
-    (out / "stiffness.md").write_text("\n".join(lines) + "\n")
+    atomic_text(out / "stiffness.md", "\n".join(lines) + "\n")
 
 
 def plot(df, case, path: Path):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     mean, sd, _ = summary(df)
-    qs = ["peak_stress_ratio", "dilatancy_rate", "fabric_a_peak", "eps1_at_peak", "eps_v_end", "coordination_start"]
     fig, axes = plt.subplots(2, 3, figsize=(13, 7.5))
     colors = {"phi30": "tab:red", "phi15": "tab:blue"}
     ref = df[df.engine == "reference"]
     kns = sorted(ref.kn.unique())
     x_rigid = 10.0 * max(kns)            # where pymunk (Kn = infinity) is drawn
     branches = [br.name for br in case.branches]
-    for ax, q in zip(axes.flat, qs):
+    for ax, q in zip(axes.flat, PANELS):
         for nb, b in enumerate(branches):
             col = colors.get(b)
             shift = 1.0 + 0.08 * (nb - (len(branches) - 1) / 2)
@@ -229,14 +225,11 @@ def plot(df, case, path: Path):
         ax.set_xticklabels([f"{k:.0e}" for k in kns] + ["rigid\n(pymunk)"], fontsize=8)
         ax.minorticks_off()
         ax.set_xlabel("Kn (N/m)")
-        ax.set_title(LABELS[q], fontsize=10)
+        ax.set_title(quantities.label(q), fontsize=10)
         ax.set_xlim(min(kns) / 2, x_rigid * 3)
     axes.flat[0].legend(fontsize=7)
     n = len(df.seed.unique())
     fig.suptitle(f"{case.name}: reference with stiffer contacts against pymunk's rigid limit (mean +- s.d. of "
                  f"{n} packing{'s' if n > 1 else ''})")
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path)

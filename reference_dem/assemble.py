@@ -1,15 +1,21 @@
 """Assembles the time step from the effects a case lists, as generated, numba-compiled source.
 
-Each effect contributes its own block of code (below, next to the paper equation it
-implements); an effect the case does not list contributes nothing, so it is not evaluated at
-all: no branch, no zero-valued term. ``plan(case)`` says which blocks a case gets;
-``step_source(plan)`` writes the module text; ``compile_step(plan)`` writes it to the kernel
-cache (keyed by a hash of the text) and imports it, so numba's on-disk cache makes a second
-start cheap. Parameter values are run-time arrays; only the set of effects shapes the code.
+The skeleton below holds the loops and the integrator (C10 leapfrog, C11 servo) and a fixed list of
+named slots; each effect module (``reference_dem.effects``) fills the slots it needs with a few
+lines, so an effect the case does not list is not in the code at all: no branch, no zero-valued
+term. ``plan(case)`` says which effects (with their options) a case's step has; ``step_source(plan)``
+writes the module text; ``compile_step(plan)`` writes it to the kernel cache (keyed by a hash of
+the text) and imports it, so numba's on-disk cache makes a second start cheap. Parameter values are
+run-time arrays; only the set of effects shapes the code (``crossdem check CASE --show-step``).
 
-Order of one step (C10 leapfrog, C11 servo): servo velocities from F(n) -> kick
-v(n+1/2) = v(n-1/2) + dt a(n) -> drift x(n+1) -> neighbour check -> forces F(n+1) at x(n+1)
-with v(n+1/2) in the dashpots.
+Order of one step (C10, C11): servo velocities from F(n) -> kick v(n+1/2) = v(n-1/2) + dt a(n)
+-> drift x(n+1) -> walls move -> neighbour check -> forces F(n+1) at x(n+1) with v(n+1/2).
+The slots, in that order: ``constants``, ``kick_constants``; disc pass: ``pass_begin``,
+``accel_y``, ``kick_power``, ``spin_power``, ``clear_disc``, ``pass_end``; walls: ``wall_work``,
+``clear_wall``; each contact (pairs, then walls): ``release`` (on separation), ``kinematics``,
+``normal_elastic``, ``normal_viscous``, ``normal_limit``, ``dissipative_share``,
+``tangential_elastic``, ``slip_cap``, ``tangential_limit`` (wraps ``tangential_store`` and
+``tangential_viscous``, the sticking code), ``apply`` (torques and shares on the bodies).
 """
 from __future__ import annotations
 
@@ -17,373 +23,305 @@ import hashlib
 import importlib.util
 import os
 import sys
-import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
-# indices into the parameter array p
-P_DT, P_G, P_KN, P_KT, P_CN, P_CT, P_TANPHI, P_COH, P_TANPHI_W, P_COH_W, P_SKIN = range(11)
-N_PARAMS = 11
-# indices into the accumulator array acc (energies, J)
-A_DASH, A_SLIP, A_BREAK, A_WALLWORK = range(4)
-N_ACC = 4
-# columns of a contact-history row: state (FT, FN) and what the last force evaluation gave (out)
-H_FT, H_FN, H_OUT_FN, H_OUT_FT, H_OUT_OV = range(5)
-N_HIST = 5
+from .effects import ARRAYS, INDEX, MODULES, N_ACC, N_HIST, N_PARAMS, in_step
+from .effects.base import indent, line
+
+globals().update(INDEX)          # assemble.P_KN etc., as the engine and the tests read them
+
+# The slots of the skeleton, in the order their code runs in one step (C10, C11). An effect module
+# fills a slot by defining a function of that name: slot(ctx) -> lines (tangential_limit wraps).
+SLOTS = ("constants", "kick_constants",                                        # run-time values
+         "pass_begin", "accel_y", "kick_power", "spin_power", "clear_disc", "pass_end",  # disc pass: kick, drift
+         "wall_work", "clear_wall",                                              # walls move
+         "release", "kinematics", "normal_elastic", "normal_viscous", "normal_limit",  # each contact
+         "dissipative_share", "tangential_elastic", "slip_cap", "tangential_limit", "tangential_store",
+         "tangential_viscous", "apply")
+__all__ = ["SLOTS", "Plan", "plan", "stage_plans", "step_source", "compile_step", "kernel_cache_dir", "N_PARAMS",
+           "N_ACC", "N_HIST", *INDEX]
 
 
 @dataclass(frozen=True)
 class Plan:
-    """The blocks one case's step is made of."""
-    gravity: bool
-    normal_form: str          # 'total' | 'incremental'
-    clip_tension: bool
-    tangential: bool          # tangential spring with history (+ rotation)
-    lever: str                # 'radius' | 'contact_point'
-    dashpots: bool
-    coulomb: bool
-    wall_tangential: bool     # walls carry tangential force (friction or cohesion > 0, or no slip law)
+    """What one case's step is made of: the effects with their options, and the wall motions."""
+    active: tuple            # ((effect name, ((option, value), ...)), ...) in registry order
     moving_walls: bool
     servo_walls: bool
 
+    def has(self, name: str) -> bool:
+        return any(n == name for n, _ in self.active)
+
+    def opt(self, name: str, key: str):
+        return dict(dict(self.active)[name])[key]
+
     def effects(self) -> list[str]:
         """Human-readable list of what the step computes."""
-        out = [f"normal_spring({self.normal_form}, tension={'clip' if self.clip_tension else 'allow'})"]
-        if self.tangential:
-            out.append(f"tangential_spring(lever={self.lever}) + rotation")
-        if self.dashpots:
-            out.append("dashpots")
-        if self.coulomb:
-            out.append("coulomb")
-        if self.wall_tangential:
-            out.append("wall tangential force")
-        if self.gravity:
-            out.append("gravity")
-        if self.moving_walls:
-            out.append("wall motion")
-        if self.servo_walls:
-            out.append("servo walls")
-        return out
+        out = []
+        for name, opts in self.active:
+            out += MODULES[name].describe(dict(opts))
+        return out + (["wall motion"] if self.moving_walls else []) + (["servo walls"] if self.servo_walls else [])
+
+    # what the engine and the time-step guard ask of a plan
+    @property
+    def rotation(self) -> bool:
+        return any(MODULES[n].SPEC.torque for n, _ in self.active)
+
+    @property
+    def tangential(self) -> bool:
+        return self.has("tangential_spring")
+
+    @property
+    def wall_tangential(self) -> bool:
+        return self.tangential and self.opt("tangential_spring", "walls")
+
+    @property
+    def dashpots(self) -> bool:
+        return self.has("dashpots")
+
+    @property
+    def normal_form(self) -> str:
+        return self.opt("normal_spring", "form")
 
 
 def plan(case, wall_motions=None) -> Plan:
     """The plan for a case; ``wall_motions`` (name -> WallMotion) is the stage's, default the case's."""
     motions = wall_motions if wall_motions is not None else {w.name: w.motion for w in case.walls}
-    tangential = case.has("tangential_spring")
-    coulomb = case.has("coulomb")
-    wall_tangential = tangential and (not coulomb or case.param("coulomb", "wall_phi_deg") > 0
-                                      or case.param("coulomb", "wall_cohesion") > 0)
-    return Plan(
-        gravity=case.has("gravity"),
-        normal_form=case.param("normal_spring", "form"),
-        clip_tension=case.param("normal_spring", "tension") == "clip",
-        tangential=tangential,
-        lever=case.param("tangential_spring", "lever") if tangential else "radius",
-        dashpots=case.has("dashpots"),
-        coulomb=coulomb,
-        wall_tangential=wall_tangential,
-        moving_walls=any(m.kind != "fixed" for m in motions.values()),
-        servo_walls=any(m.kind == "servo" for m in motions.values()),
-    )
+    active = tuple((name, tuple(sorted(opts.items()))) for name, opts in in_step(case).items())
+    return Plan(active, moving_walls=any(m.kind != "fixed" for m in motions.values()),
+                servo_walls=any(m.kind == "servo" for m in motions.values()))
 
 
-# ----------------------------------------------------------------------------- blocks
-def _contact_block(pl: Plan, wall: bool) -> str:
+class Ctx:
+    """What an effect's slot sees: the plan, and the site (pairs or walls) being written."""
+
+    def __init__(self, pl: Plan, wall: bool):
+        self.plan, self.wall = pl, wall
+        self.hist = "whist" if wall else "hist"
+        self.rotation = pl.rotation
+        self.walls_tangential = pl.wall_tangential
+        self.site_tangential = pl.wall_tangential if wall else pl.tangential
+
+    def has(self, name: str) -> bool:
+        return self.plan.has(name)
+
+    def opt(self, name: str, key: str):
+        return self.plan.opt(name, key)
+
+
+def _slot(pl: Plan, name: str, wall: bool = False) -> list:
+    """The lines the active effects contribute to one slot, in registry order."""
+    ctx = Ctx(pl, wall)
+    out = []
+    for effect, _ in pl.active:
+        fn = getattr(MODULES[effect], name, None)
+        if fn is not None:
+            out += fn(ctx)
+    return out
+
+
+def _limit(pl: Plan, wall: bool, store: list[str], stick: list[str]) -> list[str]:
+    """``tangential_limit``: the one effect that bounds the tangential force wraps the sticking code."""
+    ctx = Ctx(pl, wall)
+    for effect, _ in pl.active:
+        fn = getattr(MODULES[effect], "tangential_limit", None)
+        if fn is not None:
+            return fn(ctx, _slot(pl, "slip_cap", wall), store, stick)
+    return store + stick
+
+
+# ----------------------------------------------------------------------------- skeleton
+def _contact(pl: Plan, wall: bool) -> list[str]:
     """Force of one contact, on body j along n (from i to j) and t = n rotated +90 deg.
 
-    Inputs in scope: delta (overlap), nx, ny, vrx, vry (velocity of i minus j at the centres),
-    wsum (the rotational part R_i w_i + R_j w_j, only if tangential), h (history row), and the
-    run-time parameters. Outputs: fn, ft.
-    """
-    tang = pl.tangential and (pl.wall_tangential if wall else True)
-    tanphi, coh = ("tanphi_w", "coh_w") if wall else ("tanphi", "coh")
-    L = []
-    L.append("vn = vrx * nx + vry * ny                      # overlap rate, > 0 when approaching")
-    if pl.normal_form == "total":
-        L.append("fe = kn * delta                                # C8: spring on the total overlap")
-    else:
-        L.append("hist[h, H_FN] += kn * vn * dt                  # eq. (1): incremental normal spring")
-        L.append("fe = hist[h, H_FN]")
-    if pl.dashpots:
-        L.append("fn = fe + cn * vn                              # eq. (3): normal dashpot")
-    else:
-        L.append("fn = fe")
-    if pl.clip_tension:
-        L.append("if fn < 0.0:                                   # C9: never tensile")
-        L.append("    fn = 0.0")
-    if pl.dashpots:
-        L.append("fdn = fn - fe                                  # what the dashpot (and the clip) applies")
-        L.append("fdt = 0.0")
-    if tang:
-        L.append("vt = vrx * (-ny) + vry * nx + wsum             # tangential relative velocity")
-        L.append("ft0 = hist[h, H_FT]")
-        L.append("ft = ft0 + kt * vt * dt                        # eq. (2): incremental tangential spring")
-        if pl.coulomb:
-            L.append(f"cap = {tanphi} * fn + {coh}                # slip law: Fn tan(phi) + C (C9)")
-            L.append("if abs(ft) > cap:")
-            L.append("    ft = cap if ft > 0.0 else -cap             # elastic part (the history) rescaled to the cap")
-            L.append("    # dissipated = work done on the spring over the step - change of its stored energy")
-            L.append("    acc[A_SLIP] += 0.5 * (ft0 + ft) * vt * dt - 0.5 * (ft * ft - ft0 * ft0) / kt")
-            L.append("    hist[h, H_FT] = ft")
-            if pl.dashpots:
-                L.append("else:")
-                L.append("    hist[h, H_FT] = ft")
-                L.append("    fdt = ct * vt                              # eq. (4): tangential dashpot, while sticking")
-                L.append("    ft += fdt")
-            else:
-                L.append("else:")
-                L.append("    hist[h, H_FT] = ft")
-        else:
-            L.append("hist[h, H_FT] = ft")
-            if pl.dashpots:
-                L.append("fdt = ct * vt                                  # eq. (4): tangential dashpot")
-                L.append("ft += fdt")
+    In scope: delta (overlap), nx, ny, vrx, vry (velocity of i minus j at the centres), h (history
+    row). Out: fn, ft, fx, fy."""
+    hist = "whist" if wall else "hist"
+    site_tangential = pl.wall_tangential if wall else pl.tangential
+    L = [line("vn = vrx * nx + vry * ny", "overlap rate, > 0 when approaching")]
+    L += _slot(pl, "normal_elastic", wall)
+    L += _slot(pl, "normal_viscous", wall) or ["fn = fe"]
+    L += _slot(pl, "normal_limit", wall)
+    L += _slot(pl, "dissipative_share", wall)
+    if site_tangential:
+        L += _slot(pl, "tangential_elastic", wall)
+        L += _limit(pl, wall, _slot(pl, "tangential_store", wall), _slot(pl, "tangential_viscous", wall))
     else:
         L.append("ft = 0.0")
-    L.append("hist[h, H_OUT_FN] = fn")
-    L.append("hist[h, H_OUT_FT] = ft")
-    L.append("hist[h, H_OUT_OV] = delta")
-    L.append("fx = fn * nx - ft * ny                         # force on j")
-    L.append("fy = fn * ny + ft * nx")
-    return "\n".join(L)
+    L += [f"{hist}[h, H_OUT_FN] = fn", f"{hist}[h, H_OUT_FT] = ft", f"{hist}[h, H_OUT_OV] = delta",
+          line("fx = fn * nx - ft * ny", "force on j"), "fy = fn * ny + ft * nx"]
+    return L
 
 
-def _separation_block(pl: Plan, wall: bool) -> str:
-    """A pair out of contact: its history is released (energy accounted) and cleared."""
-    tang = pl.tangential and (pl.wall_tangential if wall else True)
-    L = []
-    if pl.normal_form == "incremental":
-        L.append("acc[A_BREAK] += 0.5 * hist[h, H_FN] * hist[h, H_FN] / kn")
-        L.append("hist[h, H_FN] = 0.0")
-    if tang:
-        L.append("acc[A_BREAK] += 0.5 * hist[h, H_FT] * hist[h, H_FT] / kt")
-        L.append("hist[h, H_FT] = 0.0")
-    L.append("hist[h, H_OUT_FN] = 0.0")
-    L.append("hist[h, H_OUT_FT] = 0.0")
-    L.append("hist[h, H_OUT_OV] = 0.0")
-    return "\n".join(L)
+def _separation(pl: Plan, wall: bool) -> list[str]:
+    """Out of contact (C12: in contact while overlap > 0): release and clear the history once."""
+    hist = "whist" if wall else "hist"
+    release = _slot(pl, "release", wall) + [f"{hist}[h, H_OUT_FN] = 0.0", f"{hist}[h, H_OUT_FT] = 0.0",
+                                            f"{hist}[h, H_OUT_OV] = 0.0"]
+    return [line("if delta <= 0.0:", "C12: in contact while overlap > 0"), f"    if {hist}[h, H_OUT_OV] > 0.0:",
+            *indent(release, 8), "    continue"]
 
 
-def _lever(pl: Plan, r: str) -> str:
-    return r if pl.lever == "radius" else f"({r} - 0.5 * delta)"
+def _pairs(pl: Plan) -> list[str]:
+    # One pass over the pairs of the Verlet list (pair h joins pair_i[h] < nbr[h]), not row by row: the loop has
+    # no branch on how many neighbours a disc has, so the processor can keep loads in flight (at 10^5 discs in a
+    # gas, half the time of a row-by-row loop).
+    body = ["dx = pos[j, 0] - pos[i, 0]", "dy = pos[j, 1] - pos[i, 1]", "dist = np.sqrt(dx * dx + dy * dy)",
+            "ri = rad[i]", "rj = rad[j]", "delta = ri + rj - dist", *_separation(pl, False),
+            "nx = dx / dist", "ny = dy / dist", "vrx = vel[i, 0] - vel[j, 0]", "vry = vel[i, 1] - vel[j, 1]",
+            *_slot(pl, "kinematics"), *_contact(pl, False),
+            "force[i, 0] -= fx", "force[i, 1] -= fy", "force[j, 0] += fx", "force[j, 1] += fy",
+            *_slot(pl, "apply")]
+    return ["# disc-disc contacts from the Verlet list; n from i to j. Indices read from arrays are made unsigned",
+            "# so that numba does not emit its negative-index wrap-around on every access (10 % of the loop).",
+            "for h in range(np.uint64(start[n])):", "    i = np.uint64(pair_i[h])", "    j = np.uint64(nbr[h])",
+            *indent(body)]
 
 
-def _ind(text: str, n: int) -> str:
-    return textwrap.indent(text, " " * n)
+def _walls(pl: Plan) -> list[str]:
+    body = ["delta = rad[i] - ((pos[i, 0] - wpoint[w, 0]) * wnormal[w, 0] + (pos[i, 1] - wpoint[w, 1]) * "
+            "wnormal[w, 1])", *_separation(pl, True),
+            "nx = -wnormal[w, 0]", "ny = -wnormal[w, 1]", "vrx = vel[i, 0] - wvel[w, 0]", "vry = vel[i, 1] - wvel[w, 1]",
+            *_slot(pl, "kinematics", True), *_contact(pl, True),
+            "force[i, 0] -= fx", "force[i, 1] -= fy", "wforce[w, 0] += fx", "wforce[w, 1] += fy",
+            *_slot(pl, "apply", True)]
+    return ["# disc-wall contacts, over the candidates within r + skin: i = disc, j = wall, n from the disc to the wall",
+            "for c in range(wcount[0]):", "    i = np.uint64(wcand[c, 0])", "    w = np.uint64(wcand[c, 1])",
+            "    h = i * np.uint64(nw) + w", *indent(body)]
+
+
+def _clear(pl: Plan) -> tuple[list[str], list[str]]:
+    """F(n) is spent: the per-disc and per-wall arrays cleared for F(n+1)."""
+    disc = ["force[i, 0] = 0.0", "force[i, 1] = 0.0"] + (["torque[i] = 0.0"] if pl.rotation else [])
+    disc += _slot(pl, "clear_disc")
+    wall = ["for w in range(nw):", *indent(["wforce[w, 0] = 0.0", "wforce[w, 1] = 0.0", *_slot(pl, "clear_wall")])]
+    return disc, wall
+
+
+def _disc_pass(pl: Plan) -> list[str]:
+    """One pass over the discs per step: kick with F(n), drift, then clear the force arrays for F(n+1)."""
+    terms = _slot(pl, "accel_y")
+    ay = "ay = force[i, 1] * inv_m[i]" + "".join(t for t, _ in terms)
+    kick = ["ax = force[i, 0] * inv_m[i]", line(ay, "; ".join(c for _, c in terms))]
+    kick += _slot(pl, "kick_power")
+    kick += ["vel[i, 0] += dt * ax", "vel[i, 1] += dt * ay"]
+    drift = ["pos[i, 0] += dt * vel[i, 0]", "pos[i, 1] += dt * vel[i, 1]", "check += pos[i, 0] + pos[i, 1]",
+             "mx = pos[i, 0] - ref_pos[i, 0]", "my = pos[i, 1] - ref_pos[i, 1]",
+             line("moved = max(moved, mx * mx + my * my)", "for the Verlet-list check")]
+    if pl.rotation:
+        kick += [line("alpha = torque[i] * inv_I[i]", "eq. (6)"), *_slot(pl, "spin_power"), "omega[i] += dt * alpha"]
+        drift += ["theta[i] += dt * omega[i]", line("check += omega[i]", "a non-finite spin stops the run too")]
+    clear_disc, _ = _clear(pl)
+    return [*_slot(pl, "pass_begin"), "check = 0.0", "moved = 0.0", "for i in range(n):",
+            "    # kick: v(n+1/2) = v(n-1/2) + dt F(n)/m", *indent(kick),
+            "    # drift: x(n+1) = x(n) + dt v(n+1/2)", *indent(drift),
+            "    # F(n) is spent: clear it for F(n+1)", *indent(clear_disc), *_slot(pl, "pass_end")]
+
+
+def _servo(pl: Plan) -> list[str]:
+    if not pl.servo_walls:
+        return []
+    return ["# C11: v = G (F_target - |F|) along the wall's normal, clipped to v_max, from F(n)",
+            "for s in range(servo.shape[0]):",
+            "    w = servo[s]",
+            "    fnorm = abs(wforce[w, 0] * wnormal[w, 0] + wforce[w, 1] * wnormal[w, 1])",
+            "    target = starget[s]",
+            "    if sscale[s, 0] >= 0:          # target_scale: F * span(a, b) / span(c, d)",
+            "        target *= span(wpoint, wnormal, sscale[s, 0], sscale[s, 1]) / span(wpoint, wnormal, sscale[s, 2],",
+            "                                                                           sscale[s, 3])",
+            "    v = sgain[s] * (target - fnorm)",
+            "    if v > svmax[s]:",
+            "        v = svmax[s]",
+            "    elif v < -svmax[s]:",
+            "        v = -svmax[s]",
+            "    wvel[w, 0] = v * wnormal[w, 0]",
+            "    wvel[w, 1] = v * wnormal[w, 1]"]
+
+
+def _wall_drift(pl: Plan) -> list[str]:
+    if not pl.moving_walls:
+        return []
+    return ["wmoved = 0.0", "for s in range(moving.shape[0]):", *indent([
+        "w = moving[s]",
+        "# work of the wall on the discs: -(force of the discs on the wall) . v_wall(n) dt",
+        "vx = 0.5 * (wvel[w, 0] + wvel_prev[w, 0])",
+        "vy = 0.5 * (wvel[w, 1] + wvel_prev[w, 1])",
+        "acc[A_WALLWORK] -= (wforce[w, 0] * vx + wforce[w, 1] * vy) * dt",
+        *_slot(pl, "wall_work"),
+        "wvel_prev[w, 0] = wvel[w, 0]", "wvel_prev[w, 1] = wvel[w, 1]",
+        "wpoint[w, 0] += dt * wvel[w, 0]", "wpoint[w, 1] += dt * wvel[w, 1]",
+        "ax = wpoint[w, 0] - wref[w, 0]", "ay = wpoint[w, 1] - wref[w, 1]",
+        "wmoved = max(wmoved, ax * ax + ay * ay)"])]
+
+
+def _rebuild_test(pl: Plan) -> str:
+    # with moving walls, a contact can be missed only if a disc and a wall together closed in by more than the skin
+    return "np.sqrt(moved) + np.sqrt(wmoved) > half_skin" if pl.moving_walls else "moved > half_skin * half_skin"
+
+
+def _imports() -> list[str]:
+    names, out, cur = list(INDEX), [], "from reference_dem.effects import ("
+    for k, name in enumerate(names):
+        piece = name + (", " if k < len(names) - 1 else ")")
+        if len(cur) + len(piece) > 110:
+            out.append(cur.rstrip())
+            cur = " " * 33
+        cur += piece
+    return out + [cur]
+
+
+_EXTRA = "".join(", " + a for a in ARRAYS)           # the effects' own arrays (effects.ARRAYS), always passed
+_SIGNATURE_FORCES = ("p, pos, vel, omega, force, torque, rad, start, nbr, pair_i, hist, wpoint, wnormal, wvel, "
+                     "wforce, whist,\n           acc, fdamp, tdamp, wdamp, wcand, wcount" + _EXTRA)
+_SIGNATURE_CHUNK = ("nsteps, p, pos, vel, theta, omega, force, torque, rad, inv_m, inv_I,\n"
+                    "              start, nbr, pair_i, hist, start2, nbr2, hist2, cell_head, cell_next, ref_pos, info,\n"
+                    "              wpoint, wnormal, wvel, wvel_prev, wforce, whist, moving, servo, starget, sgain, "
+                    "svmax, sscale, acc,\n              fdamp, tdamp, wdamp, wcand, wcount, wref" + _EXTRA)
 
 
 def step_source(pl: Plan) -> str:
-    tang = pl.tangential
-    wtang = pl.tangential and pl.wall_tangential
-
-    # One pass over the pairs of the Verlet list (pair h joins pair_i[h] < nbr[h]), not row by row: the
-    # loop has no branch on how many neighbours a disc has, so the processor can keep loads in flight
-    # (at 10^5 discs in a gas, half the time of a row-by-row loop).
-    pair = [_separation_guard(_separation_block(pl, False)),
-            "nx = dx / dist", "ny = dy / dist",
-            "vrx = vel[i, 0] - vel[j, 0]", "vry = vel[i, 1] - vel[j, 1]"]
-    if tang:
-        pair += [f"ci = {_lever(pl, 'ri')}", f"cj = {_lever(pl, 'rj')}",
-                 "wsum = omega[i] * ci + omega[j] * cj"]
-    pair += [_contact_block(pl, False),
-             "force[i, 0] -= fx", "force[i, 1] -= fy", "force[j, 0] += fx", "force[j, 1] += fy"]
-    if tang:
-        pair += ["torque[i] -= ci * ft                           # eq. (6)", "torque[j] -= cj * ft"]
-    if pl.dashpots:   # the dashpot share of the force, for the energy account (paired with v(n) at the kick)
-        pair += ["dfx = fdn * nx - fdt * ny", "dfy = fdn * ny + fdt * nx",
-                 "fdamp[i, 0] -= dfx", "fdamp[i, 1] -= dfy", "fdamp[j, 0] += dfx", "fdamp[j, 1] += dfy"]
-        if tang:
-            pair += ["tdamp[i] -= ci * fdt", "tdamp[j] -= cj * fdt"]
-
-    wall = [_separation_guard(_separation_block(pl, True)),
-            "nx = -wnormal[w, 0]", "ny = -wnormal[w, 1]",
-            "vrx = vel[i, 0] - wvel[w, 0]", "vry = vel[i, 1] - wvel[w, 1]"]
-    if wtang:
-        wall += [f"ci = {_lever(pl, 'rad[i]')}", "wsum = omega[i] * ci"]
-    wall += [_contact_block(pl, True),
-             "force[i, 0] -= fx", "force[i, 1] -= fy", "wforce[w, 0] += fx", "wforce[w, 1] += fy"]
-    if wtang:
-        wall += ["torque[i] -= ci * ft"]
-    if pl.dashpots:
-        wall += ["dfx = fdn * nx - fdt * ny", "dfy = fdn * ny + fdt * nx",
-                 "fdamp[i, 0] -= dfx", "fdamp[i, 1] -= dfy", "wdamp[w, 0] += dfx", "wdamp[w, 1] += dfy"]
-        if wtang:
-            wall += ["tdamp[i] -= ci * fdt"]
-    wall_body = "\n".join(wall).replace("hist[", "whist[")
-
-    # one pass over the discs per step: kick with F(n), drift, then clear the force arrays for F(n+1)
-    kick = ["ax = force[i, 0] * inv_m[i]",
-            "ay = force[i, 1] * inv_m[i] - g                        # eq. (5) with gravity" if pl.gravity else
-            "ay = force[i, 1] * inv_m[i]"]
-    if pl.dashpots:   # dissipation = -(work of the dashpot forces) with the whole-step velocity v(n)
-        kick.append("dash += fdamp[i, 0] * (vel[i, 0] + 0.5 * dt * ax) + fdamp[i, 1] * (vel[i, 1] + 0.5 * dt * ay)")
-    kick += ["vel[i, 0] += dt * ax", "vel[i, 1] += dt * ay"]
-    if tang:
-        kick.append("alpha = torque[i] * inv_I[i]                         # eq. (6)")
-        if pl.dashpots:
-            kick.append("dash += tdamp[i] * (omega[i] + 0.5 * dt * alpha)")
-        kick.append("omega[i] += dt * alpha")
-    drift = ["pos[i, 0] += dt * vel[i, 0]", "pos[i, 1] += dt * vel[i, 1]",
-             "check += pos[i, 0] + pos[i, 1]",
-             "mx = pos[i, 0] - ref_pos[i, 0]", "my = pos[i, 1] - ref_pos[i, 1]",
-             "moved = max(moved, mx * mx + my * my)          # for the Verlet-list check"]
-    if tang:
-        drift.append("theta[i] += dt * omega[i]")
-        drift.append("check += omega[i]                               # a non-finite spin stops the run too")
-    zero_disc = ["force[i, 0] = 0.0", "force[i, 1] = 0.0"]
-    if tang:
-        zero_disc.append("torque[i] = 0.0")
-    if pl.dashpots:
-        zero_disc += ["fdamp[i, 0] = 0.0", "fdamp[i, 1] = 0.0"] + (["tdamp[i] = 0.0"] if tang else [])
-    zero_wall = ["for w in range(nw):", "    wforce[w, 0] = 0.0", "    wforce[w, 1] = 0.0"]
-    if pl.dashpots:
-        zero_wall += ["    wdamp[w, 0] = 0.0", "    wdamp[w, 1] = 0.0"]
-    zero = ["for i in range(n):"] + _ind("\n".join(zero_disc), 4).split("\n") + zero_wall
-    disc_pass = (["dash = 0.0"] if pl.dashpots else []) + ["check = 0.0", "moved = 0.0", "for i in range(n):",
-                 "    # kick: v(n+1/2) = v(n-1/2) + dt F(n)/m"] + _ind("\n".join(kick), 4).split("\n") + \
-                ["    # drift: x(n+1) = x(n) + dt v(n+1/2)"] + _ind("\n".join(drift), 4).split("\n") + \
-                ["    # F(n) is spent: clear it for F(n+1)"] + _ind("\n".join(zero_disc), 4).split("\n")
-    if pl.dashpots:
-        disc_pass.append("acc[A_DASH] -= dt * dash")
-    servo = ""
-    if pl.servo_walls:
-        servo = textwrap.dedent("""\
-            # C11: v = G (F_target - |F|) along the wall's normal, clipped to v_max, from F(n)
-            for s in range(servo.shape[0]):
-                w = servo[s]
-                fnorm = abs(wforce[w, 0] * wnormal[w, 0] + wforce[w, 1] * wnormal[w, 1])
-                target = starget[s]
-                if sscale[s, 0] >= 0:          # target_scale: F * span(a, b) / span(c, d)
-                    target *= span(wpoint, wnormal, sscale[s, 0], sscale[s, 1]) / span(wpoint, wnormal, sscale[s, 2],
-                                                                                       sscale[s, 3])
-                v = sgain[s] * (target - fnorm)
-                if v > svmax[s]:
-                    v = svmax[s]
-                elif v < -svmax[s]:
-                    v = -svmax[s]
-                wvel[w, 0] = v * wnormal[w, 0]
-                wvel[w, 1] = v * wnormal[w, 1]""")
-    rebuild = "moved > half_skin * half_skin"
-    wall_drift = ""
-    if pl.moving_walls:
-        # a contact can be missed only if a disc and a wall together closed in by more than the skin
-        rebuild = "np.sqrt(moved) + np.sqrt(wmoved) > half_skin"
-        wall_drift = textwrap.dedent("""\
-            for s in range(moving.shape[0]):
-                w = moving[s]
-                # work of the wall on the discs: -(force of the discs on the wall) . v_wall(n) dt
-                vx = 0.5 * (wvel[w, 0] + wvel_prev[w, 0])
-                vy = 0.5 * (wvel[w, 1] + wvel_prev[w, 1])
-                acc[A_WALLWORK] -= (wforce[w, 0] * vx + wforce[w, 1] * vy) * dt
-                DAMP
-                wvel_prev[w, 0] = wvel[w, 0]
-                wvel_prev[w, 1] = wvel[w, 1]
-                wpoint[w, 0] += dt * wvel[w, 0]
-                wpoint[w, 1] += dt * wvel[w, 1]
-                ax = wpoint[w, 0] - wref[w, 0]
-                ay = wpoint[w, 1] - wref[w, 1]
-                wmoved = max(wmoved, ax * ax + ay * ay)""")
-        wall_drift = "wmoved = 0.0\n" + wall_drift
-        wall_drift = wall_drift.replace(
-            "DAMP", "acc[A_DASH] -= (wdamp[w, 0] * vx + wdamp[w, 1] * vy) * dt" if pl.dashpots else "")
-
-    body = "\n".join([
-        "# disc-disc contacts from the Verlet list; n from i to j. Indices read from arrays are made unsigned",
-        "# so that numba does not emit its negative-index wrap-around on every access (10 % of the loop).",
-        "for h in range(np.uint64(start[n])):",
-        "    i = np.uint64(pair_i[h])",
-        "    j = np.uint64(nbr[h])",
-        "    dx = pos[j, 0] - pos[i, 0]",
-        "    dy = pos[j, 1] - pos[i, 1]",
-        "    dist = np.sqrt(dx * dx + dy * dy)",
-        "    ri = rad[i]",
-        "    rj = rad[j]",
-        "    delta = ri + rj - dist",
-        _ind("\n".join(pair), 4),
-        "# disc-wall contacts, over the candidates within r + skin: i = disc, j = wall, n from the disc to the wall",
-        "for c in range(wcount[0]):",
-        "    i = np.uint64(wcand[c, 0])",
-        "    w = np.uint64(wcand[c, 1])",
-        "    h = i * np.uint64(nw) + w",
-        "    delta = rad[i] - ((pos[i, 0] - wpoint[w, 0]) * wnormal[w, 0]"
-        " + (pos[i, 1] - wpoint[w, 1]) * wnormal[w, 1])",
-        _ind(wall_body, 4)])
-    consts = ["dt = p[P_DT]", "kn = p[P_KN]"]       # run-time parameters of the listed effects only
-    if tang:
-        consts.append("kt = p[P_KT]")
-    if pl.dashpots:
-        consts += ["cn = p[P_CN]"] + (["ct = p[P_CT]"] if tang else [])
-    if pl.coulomb and tang:
-        consts += ["tanphi = p[P_TANPHI]", "coh = p[P_COH]"]
-        if wtang:
-            consts += ["tanphi_w = p[P_TANPHI_W]", "coh_w = p[P_COH_W]"]
-    consts = "\n".join(consts)
-
-    return f'''\
-# Generated by reference_dem.assemble; do not edit. Effects in this step:
-#   {"; ".join(pl.effects())}
-import numpy as np
-from numba import njit
-from reference_dem.neighbours import build_verlet, build_wall_candidates, STATUS_OK, STATUS_NONFINITE, INFO_STATUS
-from reference_dem.walls import span
-from reference_dem.assemble import (P_DT, P_G, P_KN, P_KT, P_CN, P_CT, P_TANPHI, P_COH, P_TANPHI_W, P_COH_W,
-                                    P_SKIN, A_DASH, A_SLIP, A_BREAK, A_WALLWORK, H_FT, H_FN, H_OUT_FN,
-                                    H_OUT_FT, H_OUT_OV)
-
-
-# No fast-math: with fused multiply-adds (fastmath={{"contract"}}) the step is 15 % faster, but the
-# reference then rounds differently from LIGGGHTS and YADE, and the same-start comparison of a dense
-# packing drifts apart about 30 times faster (6.5e-8 m instead of 2.2e-9 m after 0.05 s at phi = 15 deg).
-@njit(cache=True, error_model="numpy")
-def forces(p, pos, vel, omega, force, torque, rad, start, nbr, pair_i, hist, wpoint, wnormal, wvel, wforce, whist,
-           acc, fdamp, tdamp, wdamp, wcand, wcount):
-    """F(n+1) and torques at x(n+1) with v(n+1/2); wforce is the force of the discs on each wall."""
-    n = pos.shape[0]
-    nw = wpoint.shape[0]
-{_ind(consts, 4)}
-{_ind(chr(10).join(zero), 4)}
-{_ind(body, 4)}
-
-
-@njit(cache=True, error_model="numpy")
-def run_chunk(nsteps, p, pos, vel, theta, omega, force, torque, rad, inv_m, inv_I,
-              start, nbr, pair_i, hist, start2, nbr2, hist2, cell_head, cell_next, ref_pos, info,
-              wpoint, wnormal, wvel, wvel_prev, wforce, whist, moving, servo, starget, sgain, svmax, sscale, acc,
-              fdamp, tdamp, wdamp, wcand, wcount, wref):
-    """Advance up to nsteps steps. Returns the number of whole steps done; info[INFO_STATUS] says why it stopped.
-
-    The force evaluation is written out here (the same text as forces()) so that one step is one loop
-    over the discs and one over the contacts, with no call in between."""
-    n = pos.shape[0]
-    nw = wpoint.shape[0]
-{_ind(consts, 4)}
-    g = p[P_G]
-    half_skin = 0.5 * p[P_SKIN]
-    info[INFO_STATUS] = STATUS_OK
-    for step in range(nsteps):
-{_ind(servo, 8)}
-{_ind(chr(10).join(disc_pass), 8)}
-{_ind(wall_drift, 8)}
-{_ind(chr(10).join(zero_wall), 8)}
-        if not np.isfinite(check):
-            info[INFO_STATUS] = STATUS_NONFINITE
-            return step
-        if {rebuild}:
-            if not build_verlet(pos, rad, p[P_SKIN], start, nbr, pair_i, hist, start2, nbr2, hist2,
-                                cell_head, cell_next, ref_pos, info):
-                return step
-            build_wall_candidates(pos, rad, p[P_SKIN], wpoint, wnormal, wref, whist, wcand, wcount, p[P_KN],
-                                  p[P_KT], acc)
-        # forces F(n+1) at x(n+1) with v(n+1/2)
-{_ind(body, 8)}
-    return nsteps
-'''
-
-
-def _separation_guard(release: str) -> str:
-    """Out of contact: release and clear the history once, on the first step after the contact ended."""
-    return ("if delta <= 0.0:                                    # C12: in contact while overlap > 0\n"
-            "    if hist[h, H_OUT_OV] > 0.0:\n" + _ind(release, 8) + "\n    continue")
+    consts = ["dt = p[P_DT]", *_slot(pl, "constants")]      # run-time parameters of the listed effects only
+    forces_body = _pairs(pl) + _walls(pl)
+    clear_disc, clear_wall = _clear(pl)
+    forces = ["n = pos.shape[0]", "nw = wpoint.shape[0]", *consts, "for i in range(n):", *indent(clear_disc),
+              *clear_wall, *forces_body]
+    step = [*_servo(pl), *_disc_pass(pl), *_wall_drift(pl), *clear_wall,
+            "if not np.isfinite(check):", "    info[INFO_STATUS] = STATUS_NONFINITE", "    return step",
+            f"if {_rebuild_test(pl)}:",
+            "    if not build_verlet(pos, rad, p[P_SKIN], start, nbr, pair_i, hist, start2, nbr2, hist2,",
+            "                        cell_head, cell_next, ref_pos, info):",
+            "        return step",
+            "    build_wall_candidates(pos, rad, p[P_SKIN], wpoint, wnormal, wref, whist, wcand, wcount, p[P_KN],",
+            "                          p[P_KT], acc)",
+            "# forces F(n+1) at x(n+1) with v(n+1/2)", *forces_body]
+    chunk = ["n = pos.shape[0]", "nw = wpoint.shape[0]", *consts, *_slot(pl, "kick_constants"),
+             "half_skin = 0.5 * p[P_SKIN]", "info[INFO_STATUS] = STATUS_OK", "for step in range(nsteps):",
+             *indent(step), "return nsteps"]
+    head = ["# Generated by reference_dem.assemble; do not edit. Effects in this step:",
+            "#   " + "; ".join(pl.effects()),
+            "import numpy as np",
+            "from numba import njit",
+            "from reference_dem.neighbours import build_verlet, build_wall_candidates, STATUS_OK, STATUS_NONFINITE, "
+            "INFO_STATUS",
+            "from reference_dem.walls import span",
+            *_imports(), "", "",
+            "# No fast-math: with fused multiply-adds (fastmath={\"contract\"}) the step is 15 % faster, but the",
+            "# reference then rounds differently from LIGGGHTS and YADE, and the same-start comparison of a dense",
+            "# packing drifts apart about 30 times faster (6.5e-8 m instead of 2.2e-9 m after 0.05 s at phi = 15 deg).",
+            "@njit(cache=True, error_model=\"numpy\")",
+            f"def forces({_SIGNATURE_FORCES}):",
+            "    \"\"\"F(n+1) and torques at x(n+1) with v(n+1/2); wforce is the force of the discs on each wall.\"\"\"",
+            *indent(forces), "", "",
+            "@njit(cache=True, error_model=\"numpy\")",
+            f"def run_chunk({_SIGNATURE_CHUNK}):",
+            "    \"\"\"Advance up to nsteps steps. Returns the number of whole steps done; info[INFO_STATUS] says why "
+            "it stopped.",
+            "",
+            "    The force evaluation is written out here (the same text as forces()) so that one step is one loop",
+            "    over the discs and one over the contacts, with no call in between.\"\"\"",
+            *indent(chunk)]
+    return "\n".join(head) + "\n"
 
 
 # ----------------------------------------------------------------------------- compile & cache
@@ -418,3 +356,14 @@ def compile_step(pl: Plan):
     mod.PLAN = pl
     _LOADED[key] = mod
     return mod
+
+
+def stage_plans(case) -> dict[str, Plan]:
+    """The plan of every stage, named 'stage' for the main stages and 'branch/stage' for the branches'
+    (a branch may change effects and wall motions). Stages with the same plan share one compiled step."""
+    from .case import branch_case, state_of_case
+    out = {st.name: plan(case, st.walls) for st in case.stages}
+    for b in case.branches:
+        bc = branch_case(case, b, state_of_case(case))
+        out.update({f"{b.name}/{st.name}": plan(bc, st.walls) for st in bc.stages})
+    return out

@@ -18,23 +18,13 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .effects import EFFECTS, REQUIRED, WALL_MOTIONS, Param
+from .effects import EFFECTS, Param
 from .errors import CaseError
+from .stages import Branch, Stage, WallMotion, parse_motion, parse_stages
+from .tables import Table as _Table, check_number
 
 
 # ----------------------------------------------------------------------------- values
-@dataclass(frozen=True)
-class WallMotion:
-    kind: str                                   # 'fixed' | 'velocity' | 'servo'
-    velocity: tuple[float, float] = (0.0, 0.0)  # m/s, for 'velocity'
-    target_force: float = 0.0                   # N, for 'servo' (C11)
-    gain: float = 0.0                           # m/(s N), for 'servo'
-    v_max: float = 0.0                          # m/s, for 'servo'
-    # servo only: target = target_force * span(a, b) / span(c, d), spans between named walls
-    # (C5: the top platen holds F_top = F_side * W / H so that sigma1 = sigma3)
-    target_scale: tuple[str, str, str, str] | None = None
-
-
 @dataclass(frozen=True)
 class Wall:
     name: str
@@ -63,25 +53,6 @@ class Particles:
 class Effect:
     name: str
     params: Mapping[str, Any]
-
-
-@dataclass(frozen=True)
-class Stage:
-    name: str
-    duration: float | None                 # s; the stage ends after this time if no criterion ends it first
-    until: Mapping[str, Any]               # stop criteria (all must hold), checked every check_every steps
-    check_every: int
-    walls: Mapping[str, WallMotion]        # wall motions in force during this stage
-    save_state: bool = False               # write the state at the stage's end as a packing file
-    on_timeout: str = "warn"               # 'until' not met at the duration: 'warn' (recorded) or 'fail' the run
-
-
-@dataclass(frozen=True)
-class Branch:
-    """A continuation from the state saved by the main stages, with overrides (e.g. another phi)."""
-    name: str
-    overrides: Mapping[str, Any]
-    stages: tuple                  # raw stage tables, validated in the branch case
 
 
 @dataclass(frozen=True)
@@ -120,7 +91,9 @@ class Case:
         return 0.5 * self.mass() * self.particles.r ** 2
 
 
-# [compare]: tolerances of the cross-engine comparison (crossdem compare), with their defaults
+# [compare]: tolerances of the cross-engine comparison (crossdem compare), with their defaults. Which
+# quantity reads which key is declared in reference_dem.quantities (Quantity.key); the other keys are
+# the curve, energy, divergence, ensemble and verification checks of crossdem.compare.
 COMPARE_DEFAULTS = {
     "peak_ratio_rtol": 0.05,          # relative difference of the peak stress ratio
     "eps1_at_peak_atol": 0.02,        # axial strain at peak
@@ -130,6 +103,7 @@ COMPARE_DEFAULTS = {
     "coordination_atol": 0.2,
     "fabric_a_atol": 0.05,            # fabric and force anisotropies
     "fabric_theta_atol_deg": 15.0,
+    "dilatancy_rate_atol": 0.1,       # -d eps_v/d eps1 over the last two thirds of the compression
     "energy_balance_rel": 0.01,       # |balance error| / energy scale, engines that report it
     "divergence_faithful_below": 1.0e-4,   # first-snapshot distance / r_min below which a pair is faithful
     "divergence_onset": 0.01,         # distance / r_min that marks the onset of chaotic divergence
@@ -138,87 +112,7 @@ COMPARE_DEFAULTS = {
 }
 COMPARE_LISTS = {"seeds": []}         # ensemble of initial packings (particles.generate.seed values)
 
-STAGE_CRITERIA = {
-    "kinetic_energy_below": "J: total kinetic energy (translation + rotation) below this value",
-    "servo_force_within": "relative error |(|F.n| - target)| / target of every servo wall below this value",
-    "axial_strain_above": "axial strain (H0 - H)/H0 since the stage start above this value (needs [specimen])",
-    "wall_force_above": "a table {wall name = N}: the normal force of the discs on each named wall above it",
-}
-
-
 # ----------------------------------------------------------------------------- reading helpers
-class _Table:
-    """A TOML table being read: every key taken is remembered, leftovers are unknown keys."""
-
-    def __init__(self, data: Any, path: str):
-        if not isinstance(data, dict):
-            raise CaseError(path, data, "a table")
-        self.data, self.path, self.taken = data, path, set()
-
-    def key(self, k: str) -> str:
-        return f"{self.path}.{k}" if self.path else k
-
-    def has(self, k: str) -> bool:
-        return k in self.data
-
-    def raw(self, k: str, default=REQUIRED):
-        self.taken.add(k)
-        if k not in self.data:
-            if default is REQUIRED:
-                raise CaseError(self.key(k), None, "a value (missing key)")
-            return default
-        return self.data[k]
-
-    def number(self, k, default=REQUIRED, lo=None, hi=None, lo_open=False, hi_closed=False, unit=""):
-        v = self.raw(k, default)
-        return check_number(self.key(k), v, Param(lo=lo, hi=hi, lo_open=lo_open, hi_closed=hi_closed, unit=unit))
-
-    def integer(self, k, default=REQUIRED, lo=0):
-        v = self.raw(k, default)
-        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-            raise CaseError(self.key(k), v, f"an integer >= {lo}")
-        return v
-
-    def string(self, k, default=REQUIRED, choices=None):
-        v = self.raw(k, default)
-        if not isinstance(v, str) or (choices and v not in choices):
-            raise CaseError(self.key(k), v, "one of " + ", ".join(map(repr, choices)) if choices else "a string")
-        return v
-
-    def boolean(self, k, default=REQUIRED):
-        v = self.raw(k, default)
-        if not isinstance(v, bool):
-            raise CaseError(self.key(k), v, "true or false")
-        return v
-
-    def vector(self, k, default=REQUIRED, n=2):
-        v = self.raw(k, default)
-        if (not isinstance(v, list) or len(v) != n
-                or not all(isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in v)):
-            raise CaseError(self.key(k), v, f"a list of {n} finite numbers")
-        return tuple(float(c) for c in v)
-
-    def table(self, k, default=REQUIRED) -> "_Table":
-        return _Table(self.raw(k, default), self.key(k))
-
-    def done(self):
-        extra = sorted(set(self.data) - self.taken)
-        if extra:
-            raise CaseError(self.key(extra[0]), self.data[extra[0]],
-                            "no such key here; known keys: " + ", ".join(sorted(self.taken)))
-
-
-def check_number(key: str, v, p: Param) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise CaseError(key, v, p.expectation())
-    v = float(v)
-    if p.lo is not None and (v < p.lo or (p.lo_open and v == p.lo)):
-        raise CaseError(key, v, p.expectation())
-    if p.hi is not None and (v > p.hi or (not p.hi_closed and v == p.hi)):
-        raise CaseError(key, v, p.expectation())
-    return v
-
-
 def _readonly(a) -> np.ndarray:
     a = np.ascontiguousarray(a, dtype=np.float64)
     a.setflags(write=False)
@@ -252,26 +146,6 @@ def _effects(t: _Table) -> dict[str, Effect]:
     return out
 
 
-def _motion(t: _Table, wall_names) -> WallMotion:
-    kind = t.string("motion", "fixed", WALL_MOTIONS)
-    if kind == "fixed":
-        return WallMotion("fixed")
-    if kind == "velocity":
-        return WallMotion("velocity", velocity=t.vector("velocity"))
-    scale = t.raw("target_scale", None)
-    if scale is not None and (not isinstance(scale, list) or len(scale) != 4
-                              or not all(isinstance(x, str) and x in wall_names for x in scale)):
-        raise CaseError(t.key("target_scale"), scale,
-                        "four wall names [a, b, c, d]: target = target_force * span(a, b) / span(c, d); walls: "
-                        + ", ".join(sorted(wall_names)))
-    return WallMotion("servo",
-                      target_force=t.number("target_force", lo=0.0, lo_open=True, unit="N"),
-                      gain=t.number("gain", lo=0.0, lo_open=True, unit="m/(s N)"),
-                      v_max=t.number("v_max", lo=0.0, lo_open=True, unit="m/s"),
-                      target_scale=tuple(scale) if scale is not None else None)
-
-
-
 def _walls(items) -> tuple[Wall, ...]:
     if not isinstance(items, list):
         raise CaseError("walls", items, "an array of tables [[walls]]")
@@ -290,7 +164,7 @@ def _walls(items) -> tuple[Wall, ...]:
         walls.append((t, name, point, normal))
     out = []
     for t, name, point, normal in walls:      # names first, so that a servo's target_scale may name any wall
-        motion = _motion(t, names)
+        motion = parse_motion(t, names)
         t.done()
         out.append(Wall(name, point, normal, motion))
     return tuple(out)
@@ -387,59 +261,6 @@ def _check_placement(p: Particles, walls, tol: float, check_pairs: bool = True):
             b += 1
 
 
-def _stages(items, walls, dt) -> tuple[Stage, ...]:
-    if not isinstance(items, list) or not items:
-        raise CaseError("stages", items, "a non-empty array of tables [[stages]]")
-    names = {w.name for w in walls}
-    out = []
-    current = {w.name: w.motion for w in walls}
-    for k, item in enumerate(items):
-        t = _Table(item, f"stages[{k}]")
-        name = t.string("name")
-        duration = t.number("duration", None, lo=0.0, lo_open=True, unit="s") if t.has("duration") else None
-        t.taken.add("duration")
-        until = {}
-        if t.has("until"):
-            ut = t.table("until")
-            for c in list(ut.data):
-                if c not in STAGE_CRITERIA:
-                    ut.taken.add(c)
-                    raise CaseError(ut.key(c), ut.data[c], "a stop criterion, one of " + ", ".join(STAGE_CRITERIA))
-                if c == "wall_force_above":
-                    ft = ut.table(c)
-                    for wname in list(ft.data):
-                        if wname not in names:
-                            ft.taken.add(wname)
-                            raise CaseError(ft.key(wname), ft.data[wname], "a wall name, one of "
-                                            + ", ".join(sorted(names)))
-                        ft.number(wname, lo=0.0, lo_open=True, unit="N")
-                    ft.done()
-                    until[c] = MappingProxyType({k: float(v) for k, v in ft.data.items()})
-                else:
-                    until[c] = ut.number(c, lo=0.0, lo_open=True)
-            ut.done()
-        if duration is None:
-            raise CaseError(t.key("duration"), None,
-                            "a positive duration in s (the stage's limit even when 'until' criteria are given)")
-        check_every = t.integer("check_every", 100, lo=1)
-        save_state = t.boolean("save_state", False)
-        on_timeout = t.string("on_timeout", "warn", ("warn", "fail"))
-        if t.has("walls"):
-            wt = t.table("walls")
-            for wname in list(wt.data):
-                if wname not in names:
-                    wt.taken.add(wname)
-                    raise CaseError(wt.key(wname), wt.data[wname], "a wall name, one of " + ", ".join(sorted(names)))
-                mt = wt.table(wname)
-                current[wname] = _motion(mt, names)
-                mt.done()
-            wt.done()
-        t.done()
-        out.append(Stage(name, duration, MappingProxyType(until), check_every, MappingProxyType(dict(current)),
-                         save_state, on_timeout))
-    return tuple(out)
-
-
 # ----------------------------------------------------------------------------- overrides
 def parse_override(text: str) -> tuple[str, Any]:
     """'key.path=value' -> (path, value); the value is read as TOML (number, bool, string, list)."""
@@ -519,7 +340,7 @@ def case_from_dict(data: dict, source: str = "", validate_branches: bool = True)
     series_every = ot.integer("series_every", 100, lo=1)
     snapshot_every = ot.integer("snapshot_every", 0, lo=0)
     ot.done()
-    stages = _stages(top.raw("stages"), walls, dt)
+    stages = parse_stages(top.raw("stages"), walls, dt)
     if particles.generator is not None and "packing" in particles.generator and \
             effects["normal_spring"].params["form"] == "incremental":
         raise CaseError("effects.normal_spring.form", "incremental",

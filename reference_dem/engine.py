@@ -8,16 +8,16 @@ are whole-step values at t = 0; the engine starts from v(-dt/2) = v(0) - a(0) dt
 """
 from __future__ import annotations
 
-import math
 import sys
 import time
-from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
 from . import assemble as asm
+from . import effects
 from .errors import EngineFailedError
+from .stages import StageReport, run_stage
 from .neighbours import (INFO_NEED_CELLS, INFO_NEED_PAIRS, INFO_STATUS, STATUS_GROW, STATUS_NONFINITE,
                          build_verlet, build_wall_candidates)
 from .timestep import check_time_step
@@ -57,16 +57,6 @@ def _spring_energy(hist, n_rows, kn, kt, total_form, tangential):
     return en, ek, count
 
 
-@dataclass
-class StageReport:
-    name: str
-    steps: int
-    t_end: float
-    reason: str              # 'duration' or the criteria that ended it
-    wall_time_s: float
-    criteria_met: bool = True  # False: the stage had 'until' criteria and ended on its duration instead
-
-
 class Simulation:
     """State of one reference run. Arrays are allocated once; the step never allocates."""
 
@@ -93,6 +83,8 @@ class Simulation:
         self.wvel_prev = np.zeros((nw, 2))
         self.fdamp = np.zeros((n, 2))
         self.tdamp = np.zeros(n)
+        for name in effects.ARRAYS:       # per-disc arrays of the effects (rolling resistance: troll)
+            setattr(self, name, np.zeros(n))
         self.wdamp = np.zeros((nw, 2))
         self.wforce = np.zeros((nw, 2))
         self.whist = np.zeros((n * nw, asm.N_HIST))
@@ -117,22 +109,14 @@ class Simulation:
 
     # -------------------------------------------------------------- set-up
     def _params(self) -> np.ndarray:
+        """The run-time values (P_<name>) that the case's effects declare; those of unlisted effects stay 0."""
         c = self.case
         p = np.zeros(asm.N_PARAMS)
         p[asm.P_DT] = c.dt
-        p[asm.P_G] = c.param("gravity", "g") if c.has("gravity") else 0.0
-        p[asm.P_KN] = c.param("normal_spring", "kn")
-        if c.has("tangential_spring"):
-            p[asm.P_KT] = c.param("tangential_spring", "kt")
-        if c.has("dashpots"):
-            p[asm.P_CN] = c.param("dashpots", "beta") * p[asm.P_KN]
-            p[asm.P_CT] = c.param("dashpots", "beta") * p[asm.P_KT]
-        if c.has("coulomb"):
-            p[asm.P_TANPHI] = math.tan(math.radians(c.param("coulomb", "phi_deg")))
-            p[asm.P_COH] = c.param("coulomb", "cohesion")
-            p[asm.P_TANPHI_W] = math.tan(math.radians(c.param("coulomb", "wall_phi_deg")))
-            p[asm.P_COH_W] = c.param("coulomb", "wall_cohesion")
         p[asm.P_SKIN] = c.skin
+        for name in effects.in_step(c):
+            for key, value in effects.MODULES[name].values(c).items():
+                p[effects.INDEX["P_" + key]] = value
         return p
 
     def _alloc_lists(self, pairs: int, cells: int, keep: bool = False):
@@ -205,7 +189,8 @@ class Simulation:
     def _forces(self):
         self.kernel.forces(self.p, self.pos, self.vel, self.omega, self.force, self.torque, self.rad, self.start,
                            self.nbr, self.pair_i, self.hist, self.wpoint, self.wnormal, self.wvel, self.wforce,
-                           self.whist, self.acc, self.fdamp, self.tdamp, self.wdamp, self.wcand, self.wcount)
+                           self.whist, self.acc, self.fdamp, self.tdamp, self.wdamp, self.wcand, self.wcount,
+                           *(getattr(self, name) for name in effects.ARRAYS))
 
     def _start_half_step(self):
         """v(-dt/2) = v(0) - a(0) dt/2 with a(0) from F(x(0), v(0)); then F(0) is evaluated again at x(0)
@@ -215,23 +200,20 @@ class Simulation:
         self._forces()
         self.vel[:, 0] -= 0.5 * dt * self.force[:, 0] * self.inv_m
         self.vel[:, 1] -= 0.5 * dt * (self.force[:, 1] * self.inv_m - g)
-        if self.plan.tangential:
+        if self.plan.rotation:
             self.omega -= 0.5 * dt * self.torque * self.inv_I
-        if self.plan.dashpots or self.plan.tangential:     # forces that depend on the velocity
+        if self.plan.dashpots or self.plan.rotation:       # forces that depend on the velocity
             self.hist[:], self.whist[:] = h0, wh0            # F(0) adds one increment to the histories, once
             self._forces()
         self.acc[:] = 0.0
-        # The first kick books F(0)'s dashpot power and wall work over a whole step with v(0); only the
-        # half step after t = 0 belongs to the run, so half of it is credited back here.
-        if self.plan.dashpots:
-            vbar = self.vel.copy()
-            vbar[:, 0] += 0.5 * dt * self.force[:, 0] * self.inv_m
-            vbar[:, 1] += 0.5 * dt * (self.force[:, 1] * self.inv_m - g)
-            p0 = float(np.sum(self.fdamp * vbar))
-            if self.plan.tangential:
-                p0 += float(self.tdamp @ (self.omega + 0.5 * dt * self.torque * self.inv_I))
-            p0 += float(np.sum(self.wdamp[self.moving] * self.wvel[self.moving]))
-            self.acc[asm.A_DASH] += 0.5 * dt * p0
+        # The first kick books F(0)'s dissipated power (dashpots, rolling resistance) and wall work over a
+        # whole step with v(0); only the half step after t = 0 belongs to the run, so half of it is credited
+        # back here (each effect's start_credit).
+        for name, _ in self.plan.active:
+            credit = getattr(effects.MODULES[name], "start_credit", None)
+            if credit is not None:
+                acc = next(iter(effects.MODULES[name].SPEC.acc))
+                self.acc[effects.INDEX["A_" + acc]] += credit(self, dt, g)
         self.acc[asm.A_WALLWORK] += 0.5 * dt * float(np.sum(self.wforce[self.moving] * self.wvel[self.moving]))
 
     # -------------------------------------------------------------- stepping
@@ -242,7 +224,7 @@ class Simulation:
             self.cell_head, self.cell_next, self.ref_pos, self.info, self.wpoint, self.wnormal, self.wvel,
             self.wvel_prev, self.wforce, self.whist, self.moving, self.servo, self.starget, self.sgain,
             self.svmax, self.sscale, self.acc, self.fdamp, self.tdamp, self.wdamp, self.wcand, self.wcount,
-            self.wref)
+            self.wref, *(getattr(self, name) for name in effects.ARRAYS))
 
     def advance(self, nsteps: int) -> None:
         """Advance nsteps steps (compiled); grows the lists if needed; raises EngineFailedError on blow-up."""
@@ -271,14 +253,22 @@ class Simulation:
         c, pl = self.case, self.plan
         kn, kt = self.p[asm.P_KN], self.p[asm.P_KT]
         et, er = _kinetic(self.vel, self.omega, self.force, self.torque, self.mass, self.inertia, c.dt,
-                          self.p[asm.P_G], pl.tangential)
+                          self.p[asm.P_G], pl.rotation)
         en1, ek1, n1 = _spring_energy(self.hist, self.start[-1], kn, kt, pl.normal_form == "total", pl.tangential)
         en2, ek2, n2 = _spring_energy(self.whist, self.whist.shape[0], kn, kt, pl.normal_form == "total",
                                       pl.wall_tangential)
         wg = float(np.sum(self.mass * self.p[asm.P_G] * (self.y0 - self.pos[:, 1])))
         e = {"e_kin_trans": et, "e_kin_rot": er, "e_spring_n": en1 + en2, "e_spring_t": ek1 + ek2,
-             "w_gravity": wg, "w_walls": self.acc[asm.A_WALLWORK], "d_dashpot": self.acc[asm.A_DASH],
-             "d_slip": self.acc[asm.A_SLIP], "d_break": self.acc[asm.A_BREAK]}
+             "w_gravity": wg, "w_walls": self.acc[asm.A_WALLWORK], "d_dashpot": 0.0, "d_slip": 0.0,
+             "d_break": self.acc[asm.A_BREAK]}
+        # what the effects dissipate, each accumulator into the column its effect declares (rolling: d_slip)
+        for col, names in effects.energy_columns(n for n, _ in pl.active).items():
+            for k, name in enumerate(names):
+                e[col] = self.acc[effects.INDEX[name]] if k == 0 else e[col] + self.acc[effects.INDEX[name]]
+        for name, _ in pl.active:          # terms an effect adds when the account is read (rolling resistance)
+            energy = getattr(effects.MODULES[name], "energy", None)
+            if energy is not None:
+                energy(self, e)
         e["e_total"] = et + er + en1 + en2 + ek1 + ek2
         e["n_contacts"] = n1 + n2
         if self.e0 is not None:
@@ -322,7 +312,7 @@ class Simulation:
         v = self.vel.copy()
         v[:, 0] += 0.5 * dt * self.force[:, 0] * self.inv_m
         v[:, 1] += 0.5 * dt * (self.force[:, 1] * self.inv_m - self.p[asm.P_G])
-        w = self.omega + (0.5 * dt * self.torque * self.inv_I if self.plan.tangential else 0.0)
+        w = self.omega + (0.5 * dt * self.torque * self.inv_I if self.plan.rotation else 0.0)
         return v, w
 
     def particles_table(self) -> dict:
@@ -432,55 +422,23 @@ class Simulation:
                 "note": "contact history (tangential springs) is not part of a state: a run from it starts "
                         "with zero tangential spring forces"}
 
-    def run_stage(self, stage, writer=None, progress=None) -> StageReport:
-        c = self.case
+    def begin_stage(self, stage) -> None:
         self.stage_name = stage.name
         self.set_wall_motions(stage.walls)
         self.stage_h0 = self.specimen_height() if self.case.specimen else None
-        t0 = time.perf_counter()
-        first = self.step
-        total = int(math.ceil(stage.duration / c.dt - 1e-9))
-        reason = "duration"
-        done = 0
-        while done < total:
-            k = total - done
-            k = min(k, c.series_every - self.step % c.series_every)
-            if stage.until:
-                k = min(k, max(stage.check_every - done % stage.check_every, self._checks_to_skip(stage, done)))
-            if c.snapshot_every:
-                k = min(k, c.snapshot_every - self.step % c.snapshot_every)
-            self.advance(k)
-            done += k
-            if self.step % c.series_every == 0:
-                e = self.energies()
-                self.check_runaway(e)
-                if writer is not None:
-                    writer.series(self.series_row(e))
-            if writer is not None and c.snapshot_every and self.step % c.snapshot_every == 0:
-                self.write_snapshot(writer, "periodic")
-            if progress is not None:
-                progress(self, stage, done, total)
-            if stage.until and done % stage.check_every == 0 and self.criteria_met(stage.until):
-                reason = "criteria met: " + ", ".join(f"{k} {v}" for k, v in stage.until.items())
-                break
-        if stage.until and reason == "duration":
-            msg = (f"stage '{stage.name}' reached its duration {stage.duration:g} s without meeting "
-                   + ", ".join(f"{k} {v}" for k, v in stage.until.items()))
-            if stage.on_timeout == "fail":
-                raise EngineFailedError(msg)
-            reason = "duration, criteria NOT met: " + ", ".join(stage.until)
-            if progress is not None and hasattr(progress, "warn"):
-                progress.warn(msg)
+
+    def checks_to_skip(self, stage, done: int) -> int:
+        return self._checks_to_skip(stage, done)
+
+    def record_series(self, writer) -> None:
+        e = self.energies()
+        self.check_runaway(e)
         if writer is not None:
-            if self.step % c.series_every != 0:
-                writer.series(self.series_row())
-            self.write_snapshot(writer, f"end of {stage.name}")
-            if stage.save_state:
-                writer.state(f"state_{stage.name}.json", self.state())
-        if progress is not None:
-            progress.stage_done(self, stage, reason)
-        return StageReport(stage.name, self.step - first, self.t, reason, time.perf_counter() - t0,
-                           not (stage.until and reason.startswith("duration")))
+            writer.series(self.series_row(e))
+
+    def run_stage(self, stage, writer=None, progress=None) -> StageReport:
+        """One stage along its schedule (``reference_dem.stages.run_stage``)."""
+        return run_stage(self, stage, self.case, writer, progress)
 
     def write_snapshot(self, writer, label: str) -> int:
         return writer.snapshot(self.step, self.t, self.stage_name, label, self.particles_table(),

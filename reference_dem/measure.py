@@ -30,6 +30,10 @@ Functions
 ``specimen_series`` (boundary stresses, strains, void ratio, inertial number per series row),
 ``force_carrying``, ``coordination_number``, ``fabric`` (a, a_n, a_t and the stress-force-fabric
 relation), ``direction_histogram``, ``love_stress``, ``principal``, ``q_over_p``.
+
+Beside it: ``reference_dem.specimen`` measures a whole run (one stage cut in memory, the six points,
+per-snapshot measures) with these functions, and ``reference_dem.quantities`` names the numbers the
+tools take from it.
 """
 from __future__ import annotations
 

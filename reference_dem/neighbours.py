@@ -9,12 +9,10 @@ All arrays are preallocated; a build that needs more room reports it instead of 
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 
-from .assemble import A_BREAK, H_FN, H_FT, H_OUT_FN, H_OUT_FT, H_OUT_OV
+from .effects import A_BREAK, H_FN, H_FT, H_OUT_FN, H_OUT_FT, H_OUT_OV
 
 # info[] slots written by build_verlet
 INFO_STATUS, INFO_NEED_PAIRS, INFO_NEED_CELLS, INFO_BUILDS = 0, 1, 2, 3

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ResultError
+from .fileio import atomic_json
 
 FORMAT_VERSION = 1
 PARTICLE_COLUMNS = ["snapshot", "id", "x", "y", "r", "vx", "vy", "omega", "theta"]
@@ -41,24 +41,6 @@ def series_columns(wall_names) -> list[str]:
     return cols + ["n_contacts"] + ENERGY_COLUMNS
 
 
-def _atomic_json(path: Path, data: dict) -> None:
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=_jsonable))
-    os.replace(tmp, path)
-
-
-def _jsonable(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if hasattr(o, "items"):
-        return dict(o.items())
-    if isinstance(o, tuple):
-        return list(o)
-    raise TypeError(f"not JSON-serialisable: {type(o)}")
-
-
 class RunWriter:
     """Streams one run into ``out_dir``. Until ``finish('complete')`` the run reads as incomplete."""
 
@@ -72,7 +54,7 @@ class RunWriter:
             (self.dir / name).unlink(missing_ok=True)
         self.meta = dict(meta, status="running", format_version=FORMAT_VERSION,
                          started=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
-        _atomic_json(meta_path, self.meta)
+        atomic_json(meta_path, self.meta, indent=2)
         (self.dir / "case.toml").write_text(case_text)
         self._files, self._writers = {}, {}
         for key, cols in (("series", series_columns(wall_names)), ("snapshots", SNAPSHOT_COLUMNS),
@@ -103,9 +85,7 @@ class RunWriter:
 
     def state(self, name: str, state: dict) -> None:
         """Write a state (packing) file atomically."""
-        tmp = self.dir / (name + ".tmp")
-        tmp.write_text(json.dumps(state, default=_jsonable))
-        os.replace(tmp, self.dir / name)
+        atomic_json(self.dir / name, state, indent=None)
 
     def flush(self) -> None:
         for f in self._files.values():
@@ -115,7 +95,7 @@ class RunWriter:
         for f in self._files.values():
             f.close()
         self.meta.update(extra, status=status, finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
-        _atomic_json(self.dir / "meta.json", self.meta)
+        atomic_json(self.dir / "meta.json", self.meta, indent=2)
 
 
 def _fmt(v):

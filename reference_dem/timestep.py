@@ -3,9 +3,11 @@
 For one contact mode of stiffness k, effective mass m_e and Rayleigh damping (c = beta k), the
 lagged-dashpot leapfrog of C10 is stable for dt < (2/w) (sqrt(1 + z^2) - z), w = sqrt(k/m_e),
 z = beta w / 2 (from the characteristic polynomial of the scheme; z = 0 gives 2/w, the paper's
-``dt < 2 sqrt(M/Kn)`` with M the effective mass). Modes checked, each for the lightest bodies:
-disc-disc normal (m_e = m1 m2/(m1 + m2)), disc-wall normal (m_e = m), and, when a tangential
-spring is listed, the tangential modes with rotation (m_e = m_pair/3 for discs, I = m R^2/2).
+``dt < 2 sqrt(M/Kn)`` with M the effective mass). The modes are those the listed effects declare
+(``stiffness_modes`` of an effect module, each for the lightest bodies): the normal spring's
+disc-disc (m_e = m1 m2/(m1 + m2)) and disc-wall (m_e = m) modes, the tangential spring's modes with
+rotation (m_e = m_pair/3 for discs, I = m R^2/2); the dashpots give beta; coulomb, cohesion, gravity
+and rolling resistance (a constant torque) add no stiffness.
 A disc held by several contacts vibrates faster than one pair. For a scene that can pack (three
 discs or more, or a disc with two walls or more) every stiffness is multiplied by the packing
 factor PACKING = 3: the highest mode of a triangular (close-packed) lattice of equal discs with
@@ -34,23 +36,18 @@ PACKING = 3.0
 
 def critical_step(case) -> tuple[float, str]:
     """(dt_crit, which mode sets it)."""
+    from .assemble import plan
+    from .effects import MODULES
     m = np.sort(case.mass())
     packs = case.particles.n >= 3 or len(case.walls) >= 2
     c = PACKING if packs else 1.0
-    kn = case.param("normal_spring", "kn")
     beta = case.param("dashpots", "beta") if case.has("dashpots") else 0.0
+    pl = plan(case)
     modes = []
-    if len(m) >= 2:
-        modes.append(("disc-disc normal", kn, m[0] * m[1] / (m[0] + m[1])))
-    if case.walls:
-        modes.append(("disc-wall normal", kn, m[0]))
-    if case.has("tangential_spring"):
-        kt = case.param("tangential_spring", "kt")
-        if len(m) >= 2:
-            modes.append(("disc-disc tangential", kt, m[0] * m[1] / (m[0] + m[1]) / 3.0))
-        from .assemble import plan
-        if case.walls and plan(case).wall_tangential:
-            modes.append(("disc-wall tangential", kt, m[0] / 3.0))
+    for name, _ in pl.active:
+        stiffness_modes = getattr(MODULES[name], "stiffness_modes", None)
+        if stiffness_modes is not None:
+            modes += stiffness_modes(case, m, pl.wall_tangential)
     if not modes:
         return math.inf, "no contact possible"
     best = min(((_damped(c * k, me, beta), name) for name, k, me in modes), key=lambda t: t[0])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,8 @@ from crossdem import bench
 from reference_dem.case import case_from_dict, load_case
 from reference_dem.engine import Simulation
 
+BIAXIAL = Path(__file__).resolve().parent.parent / "cases" / "biaxial46.toml"
+
 
 @pytest.fixture(scope="module")
 def work(tmp_path_factory):
@@ -19,18 +22,18 @@ def work(tmp_path_factory):
 
 
 def test_compression_is_timed_with_the_stage_walls(work):
-    case = bench._compression_case(work)
+    case = bench.compression_case(work, BIAXIAL)
     sim = Simulation(case)
     assert not sim.plan.servo_walls                 # the case's own walls are fixed ...
-    us, sim = bench._time_steps(case, 50)
+    us, sim = bench.time_steps(case, 50)
     assert sim.plan.servo_walls and sim.plan.moving_walls    # ... the timed step has the stage's
     assert us > 0.0
 
 
 @pytest.mark.parametrize("label, drop", bench.VARIANTS)
 def test_each_variant_removes_exactly_its_effect(work, label, drop):
-    base = bench._compression_case(work)
-    case = case_from_dict(bench._without(dict(base.raw), drop))
+    base = bench.compression_case(work, BIAXIAL)
+    case = case_from_dict(bench.without_effects(dict(base.raw), drop))
     sim = Simulation(case)
     sim.set_wall_motions(case.stages[0].walls)
     full = Simulation(base)
@@ -77,21 +80,21 @@ def test_targets_table_reads_the_measurements():
              {"engine": "liggghts", "option": "", "N": 100000, "ns_per_particle_step": 40.0}]
     effects = [{"variant": "all", "us_per_step": 1.0, "contacts": 100},
                {"variant": "without x (y)", "us_per_step": 0.9, "contacts": 100, "removed_absent": True}]
-    rows = {t: met for t, _, met in bench._targets(comp, whole, scale, effects)}
+    rows = {t: met for t, _, met in bench.targets(comp, whole, scale, effects)}
     assert rows["46-disc compression: reference at most 1/20 of liggghts"] == "yes"
     assert rows["46-disc compression: reference at most 1/35 of yade"] == "**no**"
     assert rows["whole process (warm cache) below LIGGGHTS'"] == "yes"
     assert rows["100000 discs: time per particle-step no worse than LIGGGHTS serial"] == "yes"
     assert rows["scaling within 1.5x from 1000 to 100000 discs"] == "**no**"        # 1.6x
     assert rows["100,000 discs within 1 GB"] == "yes"
-    assert [met for t, _, met in bench._targets(comp, whole, scale, effects) if t.startswith("an effect")] == ["yes"]
+    assert [met for t, _, met in bench.targets(comp, whole, scale, effects) if t.startswith("an effect")] == ["yes"]
     effects[1]["removed_absent"] = False
-    assert [met for t, _, met in bench._targets(comp, whole, scale, effects) if t.startswith("an effect")] == ["**no**"]
+    assert [met for t, _, met in bench.targets(comp, whole, scale, effects) if t.startswith("an effect")] == ["**no**"]
 
 
 def test_bench_writes_its_report(tmp_path):
-    rep = bench.run_bench(tmp_path, steps=200, engines=("reference",), sizes=(300, 600), log=lambda *a: None,
-                          dense=False)
+    rep = bench.run_bench(tmp_path, BIAXIAL, steps=200, engines=("reference",), sizes=(300, 600),
+                          log=lambda *a: None, dense_case=None)
     md = (tmp_path / "bench.md").read_text()
     assert "## Targets" in md and "without servo walls" in md and "| reference |  | 600 |" in md
     assert (tmp_path / "bench_scaling.png").stat().st_size > 1000
@@ -105,7 +108,7 @@ def test_bench_writes_its_report(tmp_path):
 
 
 def test_liggghts_scaling_rows_run_the_same_case(tmp_path):
-    from conftest import require
+    from tests.helpers import require
     require("liggghts")
     rows = bench.scaling_rows([300], tmp_path, engines=("liggghts",), log=lambda *a: None, extra_steps=2000)
     got = {(r["engine"], r["option"]) for r in rows}
@@ -122,10 +125,9 @@ def test_liggghts_scaling_rows_run_the_same_case(tmp_path):
 def test_dense_rows_time_the_protocol_compression(tmp_path):
     """Section 4 on the 46-disc case (the 10,000-disc preparation takes ~100 s): reference and LIGGGHTS
     on the compression stage of the same prepared state."""
-    from conftest import require
+    from tests.helpers import require
     require("liggghts")
-    rows = bench.dense_rows(tmp_path, ("liggghts",), log=lambda *a: None, case_path=bench.BIAXIAL, steps=200,
-                            extra_steps=1000)
+    rows = bench.dense_rows(tmp_path, BIAXIAL, ("liggghts",), log=lambda *a: None, steps=200, extra_steps=1000)
     assert [(r["engine"], r["option"]) for r in rows][:2] == [("reference", ""), ("liggghts", "")]
     assert all(r["N"] == 46 and math.isfinite(r["us_per_step"]) for r in rows)   # a difference: noisy, any sign
     meta = json.loads(next(tmp_path.glob("dense_biaxial46_liggghts_1200/meta.json")).read_text())
@@ -136,7 +138,7 @@ def test_skipped_check_points_change_nothing(work, monkeypatch):
     """Check points where 'axial_strain_above' cannot hold yet are passed over (Simulation._checks_to_skip):
     the stage must end at the same step with the same state as when every check point is evaluated."""
     from reference_dem.case import case_from_dict
-    base = bench._compression_case(work)
+    base = bench.compression_case(work, BIAXIAL)
     raw = json.loads(json.dumps(dict(base.raw)))
     raw["stages"][0]["until"] = {"axial_strain_above": 0.01}
     case = case_from_dict(raw)
@@ -154,3 +156,16 @@ def test_skipped_check_points_change_nothing(work, monkeypatch):
     assert skipped[0] % case.stages[0].check_every == 0
     for a, b in zip(skipped[2:], every[2:]):
         assert np.array_equal(a, b)
+
+
+def test_cli_bench_names_the_missing_case_file_and_the_option(tmp_path, monkeypatch, capsys):
+    """The case files are explicit paths, by default relative to the current directory."""
+    from crossdem.cli import main
+    monkeypatch.chdir(tmp_path)
+    assert main(["bench", "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert "'cases/biaxial46.toml' not found" in err and "--case FILE" in err
+    assert main(["bench", "--out", str(tmp_path / "b"), "--case", str(BIAXIAL)]) == 2
+    err = capsys.readouterr().err
+    assert "'cases/biaxial10k.toml' not found" in err and "--dense-case FILE" in err
+    assert not (tmp_path / "b").exists()

@@ -5,7 +5,6 @@ writer. No test here runs the engine (only ``plan``/``critical_step``), so nothi
 """
 from __future__ import annotations
 
-import copy
 import math
 import tomllib
 from pathlib import Path

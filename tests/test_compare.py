@@ -1,18 +1,14 @@
 """The comparison module: its functions on synthetic data with known answers, the divergence
 classifier on a deliberate model change, and the compare report end to end in a real browser."""
-import json
-import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from conftest import require  # noqa: E402
+from tests.helpers import require
 
 from crossdem.cli import main  # noqa: E402
 from crossdem.compare import classify_divergence, curve_rms, divergence, ensemble_test  # noqa: E402
@@ -130,3 +126,12 @@ def test_compare_names_a_missing_engine_with_the_install_hint(tmp_path, capsys, 
 def test_case_carries_the_comparison_settings():
     c = load_case(CASE)
     assert c.compare["seeds"] == (1, 2, 3, 4) and c.compare["ensemble_k"] == 2.0
+    assert c.compare["dilatancy_rate_atol"] == 0.1                       # a [compare] key like the others
+    assert load_case(CASE, ["compare.dilatancy_rate_atol=0.25"]).compare["dilatancy_rate_atol"] == 0.25
+
+
+def test_compare_refuses_missing_verification_cases_before_writing(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)                                          # no cases/ here
+    code = main(["compare", str(CASE), "--engines", "reference", "--out", str(tmp_path / "x")])
+    assert code == 2 and "two_disc_impact.toml" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

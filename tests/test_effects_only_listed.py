@@ -75,3 +75,19 @@ def test_unlisted_rotation_leaves_spin_untouched():
     sim.omega[:] = 3.0
     sim.advance(100)
     assert np.all(sim.omega == 3.0) and np.all(sim.theta == 0.0)
+
+
+def test_rolling_resistance_not_evaluated_unless_listed_with_a_coefficient():
+    # a disc sliding and spinning on a frictional floor: a poisoned rolling coefficient changes nothing
+    # unless rolling_resistance is listed with wall_mu_r > 0 (mu_r = wall_mu_r = 0: not in the step at all)
+    base = {"gravity": {"g": 9.81}, "tangential_spring": {"kt": 5e3},
+            "coulomb": {"phi_deg": 30.0, "wall_phi_deg": 20.0}}
+    _, vel = run_poisoned(base, asm.P_MUR_W, 1e6)
+    _, vel0 = run_poisoned(base, asm.P_MUR_W, 0.0)
+    assert np.array_equal(vel, vel0)
+    zero = {**base, "rolling_resistance": {"mu_r": 0.0, "wall_mu_r": 0.0}}
+    _, vel_z = run_poisoned(zero, asm.P_MUR_W, 1e6)
+    assert np.array_equal(vel_z, vel0)
+    listed = {**base, "rolling_resistance": {"mu_r": 0.0, "wall_mu_r": 1e-3}}
+    _, vel_r = run_poisoned(listed, asm.P_MUR_W, 1e6)
+    assert not np.allclose(vel_r, vel0)                 # the same poison acts when the effect is listed

@@ -1,4 +1,4 @@
-"""Hard cases (cases/hard, crossdem/stability.py): every case's criterion asserted for the reference;
+"""Hard cases (cases/hard, crossdem/stability/): every case's criterion asserted for the reference;
 the external engines run the cases they support and their verdicts are recorded (a missing engine
 skips here and fails when CI=true; an external engine's instability is a finding, not a failure).
 
@@ -8,15 +8,13 @@ mode, fixed-duration stages capped at 2e4 steps, the engines side by side on two
 import json
 import os
 import shutil
-import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from conftest import require  # noqa: E402
+from tests.helpers import require
 
 from adapters import ENGINES  # noqa: E402
 from crossdem import stability as S  # noqa: E402
@@ -25,7 +23,8 @@ from reference_dem.case import load_case  # noqa: E402
 from reference_dem.errors import ResultError  # noqa: E402
 from reference_dem.results import load_run  # noqa: E402
 
-CASES = [p.stem for p in S.suite_cases()]
+SUITE = Path(__file__).resolve().parent.parent / "cases" / "hard"
+CASES = [p.stem for p in S.suite_cases(SUITE)]
 EXTERNAL = [e for e in ENGINES if e != "reference"]
 QUICK_STEPS = 20_000                 # external engines, tests only: fixed-duration stages capped
 ISSUE_CASES = ("01a", "01b", "02", "03", "04", "05a", "06", "07a", "07b", "07c", "08a", "08c", "09", "10a", "11")
@@ -52,7 +51,7 @@ def _installed(engine: str) -> bool:
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     out = tmp_path_factory.mktemp("stability_reference")
-    verdicts = S.run_suite(out, ["reference"], quiet=True)
+    verdicts = S.run_suite(out, S.suite_cases(SUITE), ["reference"], quiet=True)
     return out, {v.case: v for v in verdicts}
 
 
@@ -63,17 +62,17 @@ def external(tmp_path_factory):
     engines = [e for e in EXTERNAL if _installed(e)]
     if not engines:
         return out, {}
-    verdicts = S.run_suite(out, engines, quiet=True, jobs=2, max_stage_steps=QUICK_STEPS)
+    verdicts = S.run_suite(out, S.suite_cases(SUITE), engines, quiet=True, jobs=2, max_stage_steps=QUICK_STEPS)
     print("\n" + (out / "stability.md").read_text())
     return out, {(v.case, v.engine): v for v in verdicts}
 
 
 # ----------------------------------------------------------------------------- the suite itself
 def test_every_case_file_has_a_named_check_and_states_its_criterion():
-    names = [S._case_name(p) for p in S.suite_cases()]
+    names = [S.case_name(p) for p in S.suite_cases(SUITE)]
     assert sorted(names) == sorted(S.CHECKS), "a case file without a check, or a check without a case file"
-    for p in S.suite_cases():
-        assert p.stem == S._case_name(p)
+    for p in S.suite_cases(SUITE):
+        assert p.stem == S.case_name(p)
         text = p.read_text()
         assert "Pass:" in S.description(p), p.name
         assert f'check "{p.stem}"' in text, f"{p.name}: the comment names the check"
@@ -90,7 +89,7 @@ def test_case_time_steps_come_from_the_guard():
     ratios = {"01a_dt_0p9_crit": 0.9, "01b_dt_1p1_crit": 1.1, "01c_packing_dt_0p9": 0.9, "01d_bounce_dt_0p9": 0.9,
               "02_kn1e8_small_discs": 0.5, "04_polydisperse_1to10": 0.3, "11_nan_detection": 10.0}
     for name, ratio in ratios.items():
-        case = load_case(S.SUITE_DIR / f"{name}.toml")
+        case = load_case(SUITE / f"{name}.toml")
         assert case.dt / critical_step(case)[0] == pytest.approx(ratio, rel=3e-3), name
 
 
@@ -144,7 +143,7 @@ def test_checks_catch_planted_faults(reference, tmp_path):
     run = load_run(run_dir)
     assert S.nonfinite_data(run) == ["omega"]
     assert S.centre_inside(run)["min_centre_dist_over_Rmax"] < 0.1
-    case = load_case(S.SUITE_DIR / "05a_wall_impact_4x.toml")
+    case = load_case(SUITE / "05a_wall_impact_4x.toml")
     src = reference[0] / "runs" / "05a_wall_impact_4x" / "reference" / "run"
     shutil.copytree(src, tmp_path / "wall")
     p = pd.read_csv(tmp_path / "wall" / "particles.csv")
@@ -164,10 +163,59 @@ def test_exit_status_counts_the_reference_only():
     assert S.exit_status([ok, S.Verdict("x", "liggghts", "refused", None, "unsupported")]) == 0
 
 
+def test_a_new_check_is_one_class(tmp_path):
+    """A Check subclass with a name registers itself; the suite runs it on a case file of that name through
+    the shared prologue (load, guard, run, non-finite scan); its judge's failures decide the cell."""
+    text = (SUITE / "05b_disc_impact_4x.toml").read_text().replace('name = "05b_disc_impact_4x"',
+                                                                    'name = "zz_new_check"')
+    assert 'name = "zz_new_check"' in text
+    suite = tmp_path / "suite"
+    suite.mkdir()
+    (suite / "zz_new_check.toml").write_text(text)
+    seen = []
+
+    class NewCheck(S.Check):
+        name = "zz_new_check"
+        criterion = "the small disc ends slower than it came"
+
+        def judge(self, j, case, att):
+            seen.append(att.run.particles.id.nunique())
+            j.figures["v_end"] = float(att.run.particles.vx.iloc[-1])
+            j.need(j.figures["v_end"] > 1e3, "planted: the disc did not reach 1 km/s")
+    try:
+        assert S.CHECKS["zz_new_check"] is NewCheck
+        with pytest.raises(TypeError, match="two checks"):
+            type("Again", (S.Check,), {"name": "zz_new_check", "criterion": "x"})
+        with pytest.raises(TypeError, match="no criterion"):
+            type("Mute", (S.Check,), {"name": "zz_mute"})
+        (v,) = S.run_suite(tmp_path / "out", S.suite_cases(suite), ["reference"], quiet=True)
+        assert seen == [2] and "v_end" in v.figures
+        assert (v.outcome, v.passed) == ("failed", False) and "planted" in v.summary, v.summary
+        md = (tmp_path / "out" / "stability.md").read_text()
+        assert "Criterion: the small disc ends slower than it came" in md
+    finally:
+        S.CHECKS.pop("zz_new_check", None)
+        S.CHECKS.pop("zz_mute", None)
+
+
+def test_progress_listener_is_a_progress_with_hooks():
+    """The suite's listener follows reference_dem.progress (step / stage_done) and calls its hooks each chunk."""
+    import io
+
+    from reference_dem.progress import Progress
+    p = S.StepProgress("x", io.StringIO(), quiet=True)
+    assert isinstance(p, Progress)
+    calls = []
+    p.hooks.append(calls.append)
+    p.step("sim", None, 1, 2)
+    assert calls == ["sim"]
+
+
 # ----------------------------------------------------------------------------- command line
 def test_cli_stability_writes_the_table_and_exits_0(tmp_path, capsys):
     out = tmp_path / "st"
-    assert main(["stability", "--out", str(out), "--engines", "reference", "--cases", "05b,08a", "--quiet"]) == 0
+    assert main(["stability", "--out", str(out), "--suite", str(SUITE), "--engines", "reference", "--cases", "05b,08a",
+                 "--quiet"]) == 0
     text = capsys.readouterr().out
     assert "| 05b_disc_impact_4x | stable | stable (pass) |" in text
     assert "| 08a_overlap_beyond_tolerance | refused | refused (pass) |" in text
@@ -175,17 +223,24 @@ def test_cli_stability_writes_the_table_and_exits_0(tmp_path, capsys):
 
 
 def test_cli_stability_shows_progress(tmp_path, capsys):
-    assert main(["stability", "--out", str(tmp_path / "st"), "--engines", "reference", "--cases", "08b"]) == 0
+    assert main(["stability", "--out", str(tmp_path / "st"), "--suite", str(SUITE), "--engines", "reference",
+                 "--cases", "08b"]) == 0
     err = capsys.readouterr().err
     assert "[0/1 done] 08b_wall_overlap_beyond_tolerance on reference ..." in err and "[1/1] 08b" in err
     assert "refused (pass)" in err
 
 
-def test_cli_stability_bad_input(tmp_path, capsys):
-    assert main(["stability", "--out", str(tmp_path / "a"), "--engines", "reference,nosuch"]) == 2
+def test_cli_stability_bad_input(tmp_path, capsys, monkeypatch):
+    assert main(["stability", "--out", str(tmp_path / "a"), "--suite", str(SUITE),
+                 "--engines", "reference,nosuch"]) == 2
     assert "nosuch" in capsys.readouterr().err
-    assert main(["stability", "--out", str(tmp_path / "b"), "--cases", "no-such-case"]) == 2
-    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    assert main(["stability", "--out", str(tmp_path / "b"), "--suite", str(SUITE), "--cases", "no-such-case"]) == 2
+    assert "no-such-case" in capsys.readouterr().err
+    monkeypatch.chdir(tmp_path)                     # the default suite is cases/hard of the current directory
+    assert main(["stability", "--out", str(tmp_path / "c"), "--engines", "reference"]) == 2
+    err = capsys.readouterr().err
+    assert "'cases/hard' not found" in err and "--suite DIR" in err
+    assert not any((tmp_path / d).exists() for d in "abc")
 
 
 # ----------------------------------------------------------------------------- external engines: verdicts recorded

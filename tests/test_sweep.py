@@ -1,21 +1,21 @@
 """crossdem sweep: on the biaxial branch shortened to 1 % axial strain (from the case's own saved state), the
 error falls as dt falls (observed order reported), the converged setting (smallest dt, and on the rate axis
 the slowest speed at that dt) has zero error against itself, an interrupted sweep resumed equals an
-uninterrupted one, and an unfinished point is run again, never read."""
+uninterrupted one, and an unfinished point is run again, never read. An axis added as one ``Axis`` class runs
+through the plan, the analysis, the report and resuming with nothing else changed."""
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from conftest import require  # noqa: E402
+from tests.helpers import require
 
 from crossdem import sweep as sw  # noqa: E402
 from crossdem.cli import main  # noqa: E402
+from reference_dem import quantities as Q  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 CASE = ROOT / "cases" / "biaxial46.toml"
@@ -69,7 +69,7 @@ def test_the_converged_setting_has_zero_error_against_itself(full):
     df = full[0]["df"]
     conv = df[df.converged]
     assert set(conv.axis) == {"dt", "rate"} and len(conv) == 2
-    for q in sw.QUANTS:
+    for q in Q.SWEPT:
         assert (conv[f"err_{q}"] == 0.0).all()
     rate = conv[conv.axis == "rate"].iloc[0]
     assert rate["dt"] == pytest.approx(min(DTS)) and rate.speed == pytest.approx(0.005)   # slowest, smallest dt
@@ -107,8 +107,8 @@ def test_a_sweep_interrupted_in_a_run_and_resumed_equals_an_uninterrupted_one(fu
         if p.parent.name in done_before:
             assert p.stat().st_mtime_ns == t                       # finished runs untouched
     assert _q(rep["results"]) == _q(full[0]["results"])           # bitwise the same quantities
-    a = rep["df"][["axis", "label"] + [f"err_{q}" for q in sw.QUANTS]]
-    b = full[0]["df"][["axis", "label"] + [f"err_{q}" for q in sw.QUANTS]]
+    a = rep["df"][["axis", "label"] + [f"err_{q}" for q in Q.SWEPT]]
+    b = full[0]["df"][["axis", "label"] + [f"err_{q}" for q in Q.SWEPT]]
     pd.testing.assert_frame_equal(a.reset_index(drop=True), b.reset_index(drop=True))
 
 
@@ -141,10 +141,15 @@ def test_an_unfinished_point_is_run_again_not_read(tmp_path):
 
 
 def test_quantities_of_a_cut_run_are_those_of_the_comparison(full):
+    """A branch run cut to its last stage, as a whole-protocol (form) point is measured, gives the comparison's
+    quantities bitwise, and the point's result holds exactly those."""
     from crossdem.compare import branch_results
     from reference_dem.results import load_run
     d = full[1] / "points" / "dt" / "reference" / full[0]["results"][0]["label"]
-    assert sw.run_quantities(load_run(d))["q"] == branch_results(d)["q"]
+    q = branch_results(d)["q"]
+    assert Q.values(sw.measure_point(load_run(d), whole_protocol=True)) == q
+    assert Q.values(sw.measure_point(load_run(d), whole_protocol=False)) == q
+    assert json.loads((d / "point.json").read_text())["q"] == q
 
 
 def test_scale_raw_keeps_the_protocol_and_46_is_the_case_itself():
@@ -177,7 +182,7 @@ def test_pareto_front_and_observed_order_on_known_data():
         assert sw.observed_order(h, e, 1.0)[0] == pytest.approx(p, abs=0.011)
     df = pd.DataFrame({"axis": "dt", "dt": [4.0, 3.0, 2.0, 1.0]})
     e = pd.Series([0.001, 0.5, 0.002, 0.0])          # the coarsest is near by chance, beyond one that is not
-    assert sw._converged_prefix(df, e) == [3, 2]
+    assert sw.axes.get("dt").converged_prefix(df, e) == [3, 2]
 
 
 def test_dt_values_snap_to_the_time_grid_and_stay_below_the_critical_step():
@@ -205,6 +210,15 @@ def test_cli_sweep_count_axis_and_bad_input(tmp_path, capsys):
     assert "seeds for SE 1 %" in (out / "sweep.md").read_text() and (out / "sweep_count.png").exists()
 
 
+def test_a_sweep_without_points_reports_why(tmp_path, capsys):
+    out = tmp_path / "none"
+    assert main(["sweep", str(CASE), "--out", str(out), "--axes", "precision", "--engines", "reference",
+                 "--quiet"]) == 0
+    md = (out / "sweep.md").read_text()
+    assert "Axis precision: no points: the reference engine computes in float64 only" in md
+    assert not (out / "points").exists() and not list(out.glob("*.png"))
+
+
 def test_form_axis_runs_the_whole_protocol_per_seed(tmp_path):
     rep = _sweep(tmp_path / "form", axes=("form",), form_seeds=1)
     df = rep["df"]
@@ -212,10 +226,11 @@ def test_form_axis_runs_the_whole_protocol_per_seed(tmp_path):
     from reference_dem.results import load_run
     run = load_run(tmp_path / "form" / "points" / "form" / "reference" / "total_seed1")
     assert [s["name"] for s in run.meta["stages"]][-1] == "compression" and len(run.meta["stages"]) == 4
-    cut = sw.run_quantities(run)
-    e1 = cut["spec"].eps1
+    cut = sw.measure_point(run, whole_protocol=True)
+    e1 = cut.spec.eps1
     assert 0.0 < e1.iloc[0] < 1e-3 and 0.0099 < e1.iloc[-1] < 0.0102     # strains from the compression's start
     assert any(e["axis"] == "form" for e in rep["analysis"]["ensembles"])
+    assert rep["results"][0]["q"] == Q.values(cut)                    # the point's result: that cut, measured
 
 
 def test_yade_precision_axis_on_a_short_run(tmp_path):
@@ -240,3 +255,46 @@ def test_a_point_above_the_critical_step_is_refused_and_reported_not_run(tmp_pat
     assert "did not complete" in md and "refused" in md
     df = pd.read_csv(tmp_path / "crit" / "sweep.csv")
     assert df.converged.tolist() == [False, True]
+
+
+class Skin(sw.Axis):
+    """An axis added as ARCHITECTURE.md's recipe says, by this one class: the Verlet skin of the neighbour
+    lists, a cost setting. Converged: the smallest skin."""
+    name = "skin"
+    options = {"skin_values": (0.003,)}
+    xlabel, xquantity = "Verlet skin (m)", "skin"
+    columns = ("skin",)
+
+    def points(self, base, engines, skin_values=(0.003,)) -> list:
+        return [base.point(self.name, eng, f"skin{v:g}", base.prep(), {"neighbours.skin": v}, {"skin": v})
+                for eng in engines for v in skin_values]
+
+    def fineness(self, g) -> list:
+        return list(g["skin"].sort_values(kind="stable").index)
+
+    def describe(self, plan, an) -> list[str]:
+        return ["The neighbour lists' Verlet skin.", ""]
+
+
+def test_a_new_axis_is_one_class_and_runs_through_plan_analysis_report_and_resume(tmp_path, monkeypatch):
+    monkeypatch.setattr(sw.axes, "ALL", sw.axes.ALL + (Skin(),))
+    out = tmp_path / "skin"
+    with pytest.raises(TypeError, match="skin_value"):                # its options are the plan's keywords
+        sw.make_plan(CASE, axes=("skin",), skin_value=(1.0,))
+    rep = _sweep(out, axes=("skin",), skin_values=(0.004, 0.002))
+    df = rep["df"]
+    assert list(df.label) == ["skin0.004", "skin0.002"] and (df.status == "complete").all()
+    assert df.converged.tolist() == [False, True]
+    assert (df[df.converged][[f"err_{q}" for q in Q.SWEPT]].to_numpy() == 0.0).all()
+    meta = json.loads((out / "points" / "skin" / "reference" / "skin0.004" / "meta.json").read_text())
+    assert meta["case"]["neighbours"]["skin"] == 0.004                # the point ran its own case
+    recs = pd.read_csv(out / "recommendations.csv")
+    assert list(recs.quantity) == list(Q.SWEPT) and set(recs.axis) == {"skin"} and set(recs.converged) == {"skin0.002"}
+    md = (out / "sweep.md").read_text()
+    assert "## Axis: skin" in md and "The neighbour lists' Verlet skin." in md
+    assert "| reference | skin0.002 (converged) | 0.002 |" in md
+    assert (out / "sweep_skin.png").stat().st_size > 200
+    ran = []
+    _sweep(out, callback=lambda ev: ran.append(ev["label"]) if ev["event"] == "point" else None, axes=("skin",),
+           skin_values=(0.004, 0.002))
+    assert ran == []                                                  # resumable like every axis

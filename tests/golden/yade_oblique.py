@@ -44,10 +44,11 @@ for x, y, r, vx, vy, w in DISCS:
     b.state.angVel = Vector3(0.0, 0.0, w)
     O.bodies.append(b)
 
-# stages: wall motions (fixed / velocity / servo C11) and stop criteria, as in the case
+# stages (reference_dem.stages.StagePlan): wall motions (fixed / velocity / servo C11), stop criteria,
+# check cadence, length in steps and on_timeout ('fail': the run stops at that stage's end)
 STAGES = [
     dict(name='run', steps=500, check_every=100, until={},
-         motions=[]),
+         fail=False, motions=[]),
 ]
 AXIAL = None
 SERIES_EVERY = 10
@@ -55,7 +56,7 @@ SNAPSHOT_EVERY = 100
 
 
 import csv as _csv
-OUT = {k: open('yade_%s.csv' % k, 'w', newline='') for k in ('series', 'snapshots', 'bodies', 'contacts')}
+OUT = {k: open('yade_%s.csv' % k, 'w', newline='') for k in ('series', 'snapshots', 'bodies', 'contacts', 'stages')}
 W = {k: _csv.writer(f) for k, f in OUT.items()}
 W['series'].writerow(['iter', 't', 'stage'] + ['w%d_%s' % (k, c) for k in range(NW) for c in ('x', 'y', 'fx', 'fy')]
                      + ['n_contacts', 'e_kin_trans', 'e_kin_rot', 'e_spring_n', 'e_spring_t'])
@@ -63,6 +64,7 @@ W['snapshots'].writerow(['snapshot', 'iter', 't', 'stage', 'label'])
 W['bodies'].writerow(['snapshot', 'id', 'x', 'y', 'r', 'vx_half', 'vy_half', 'wz_half', 'fx', 'fy', 'tz', 'mass',
                       'inertia', 'theta'])
 W['contacts'].writerow(['snapshot', 'id1', 'id2', 'nx', 'ny', 'pen', 'fnx', 'fny', 'fsx', 'fsy', 'visc_x', 'visc_y'])
+W['stages'].writerow(['stage', 'iter', 'met'])
 TOTAL_STEPS = sum(s['steps'] for s in STAGES)
 S = dict(stage=0, start=0, snap=0, done=False, h0=None)
 R = lambda x: repr(float(x))
@@ -142,7 +144,7 @@ def snapshot(it, label):
             v2 = b2.state.vel + b2.state.angVel.cross(c - b2.state.pos)
             rel = v1 - v2
             vs = rel - n * n.dot(rel)
-            visc = -vs * ph.cs        # force on id2 (id1 gets the opposite)
+            visc = vs * ph.cs         # force on id2 (id1 gets the opposite): the law adds +cs vs to id2's force
         W['contacts'].writerow([k, i.id1, i.id2, R(n[0]), R(n[1]), R(i.geom.penetrationDepth), R(fnv[0]), R(fnv[1]),
                                 R(fs[0]), R(fs[1]), R(visc[0]), R(visc[1])])
     S['snap'] += 1
@@ -184,15 +186,20 @@ def control():
         snapshot(0, 'initial')
     st = STAGES[S['stage']]
     done = it - S['start']
-    ended = False
+    ended = met = False
     if it > 0:
         if done > 0 and it % SERIES_EVERY == 0:
             series_row(it)
         if SNAPSHOT_EVERY and done > 0 and it % SNAPSHOT_EVERY == 0:
             snapshot(it, 'periodic')
-        if done >= st['steps'] or (st['until'] and done > 0 and done % st['check_every'] == 0 and criteria(st)):
-            ended = True
+        met = bool(st['until']) and done > 0 and done % st['check_every'] == 0 and criteria(st)
+        ended = met or done >= st['steps']
     if ended:
+        W['stages'].writerow([S['stage'], it, int(met)])
+        if st['fail'] and not met:      # on_timeout = 'fail' (criteria not met): the run ends here, the reader fails it
+            S['done'] = True
+            O.pause()
+            return
         if it % SERIES_EVERY != 0:
             series_row(it)
         snapshot(it, 'end of %s' % st['name'])

@@ -1,124 +1,30 @@
-"""pymunk (Chipmunk2D) adapter: the rigid-contact limit of a case, run in-process.
+"""pymunk's side of the rigid-contact limit: one case stepped in a pymunk Space.
 
-(The module is ``rigid`` so that it does not shadow the ``pymunk`` package.)
-
-pymunk solves contacts with impulses (sequential impulses, warm-started, ``iterations`` passes a
-step): there is no Kn, Kt or dashpot, so a case runs in the limit Kn, Kt -> infinity of our model.
-It is an engine written by nobody in the DEM world, hence independent evidence on the quantities
-that do not depend on the contact stiffness.
-
-Mapping (see ARCHITECTURE.md for the case model):
-
-| case | pymunk |
-|---|---|
-| discs (C1) | ``Body(m, I)``, ``m = rho pi R^2 t``, ``I = m R^2 / 2``, one ``Circle`` each |
-| walls | one body per wall at its point, one ``Segment`` of radius 0 along it, 20 domain sizes long; walls never collide with walls |
-| fixed / velocity walls | ``KINEMATIC`` bodies with that velocity (prescribed platen motion) |
-| servo walls (C11) | ``servo = implicit`` (default): a ``DYNAMIC`` body of mass dt/G that does not rotate; before the solve its velocity is set to G F_target, and the solve takes off the contact impulse / (dt/G) = G abs(F.n): v = G (F_target - abs(F.n)) with the contact force of the same step (backward Euler of C11), clipped to v_max where the position moves. ``servo = explicit``: a kinematic body with v = G (F_target - abs(F(n).n)) from the force of step n, set before the step, as ours; ``target_scale`` with the spans at step n in both |
-| coulomb | pair friction ``tan(phi)`` disc-disc, ``tan(wall_phi)`` disc-wall: pymunk multiplies the shapes' values, so discs get ``sqrt(tan phi)`` and walls ``tan(wall_phi) / sqrt(tan phi)`` (``phi = 0`` with ``wall_phi > 0``: a pre-solve callback sets the disc-wall pair value) |
-| tangential_spring without coulomb | no slip (friction 1e12) |
-| no tangential_spring | friction 0: no tangential force, no rotation (as ours) |
-| gravity | ``Space.gravity = (0, -g)`` only if listed; ``Space.damping = 1`` (none) |
-| dashpots | dropped: impacts are plastic (elasticity 0); engine option ``restitution = e`` gives every shape the elasticity sqrt(e) (pair value e) |
-| contact forces | the arbiters' impulses of the step / dt (``total_impulse`` via ``pymunk.batch``), on j along n from i to j and t = n + 90 deg; overlap = minus pymunk's contact-point distance |
-| wall forces in series.csv | the mean impulse rate over the steps since the previous row (``series_force = mean``, default), since the force of one step of a rigid hyperstatic packing is not unique; ``series_force = step``: that step's |
-| time step | the case's dt; 100 solver iterations (``iterations``) |
-
-Why the servo is implicit. With rigid contacts the force a wall meets is the impulse that stops the
-packing in one step, F ~ M v / dt, so the explicit law has the loop gain G M / dt (about 20 for the
-biaxial case): the walls oscillate and the forces run to 1e3 N. The implicit form has the same
-steady state, v = G (F_target - abs(F.n)), and is stable for any stiffness.
-
-Iterations. From the biaxial initial state, wall forces averaged over 300 steps agree within 0.8 N
-(of 20 to 37 N) for 30 to 3000 iterations and do not converge further: the force distribution of a
-hyperstatic rigid packing is indeterminate, and step-to-step forces scatter by about 3 N at any
-iteration count. 100 iterations cost 150 us a step for 46 discs (a biaxial branch: about 6 s).
-
-Time stepping. ``Space.step`` moves the bodies with the velocity they carry, detects contacts at the
-new positions and solves for the impulses there: from (x(n), v(n-1/2)) it gives x(n+1), the
-impulse of step n+1 and v(n+3/2), the order of our leapfrog (C10) with F(n+1) = impulse/dt (free
-flight is leapfrog-exact). Whole-step velocities (``particles.csv``, kinetic energy) are the means of
-the velocities before and after a step. The start: the case's v(0) is taken as whole-step; one step
-from x(0) - dt v(-1/2) to x(0) with v(-1/2) = v(0) + g dt/2 and the first stage's wall motions (kinematic
-walls held) gives F(0) (the impulses at x(0)) and v(1/2); positions are then reset to x(0) exactly.
-
-Overlaps. A state prepared by the reference (``initial_state.json``) carries the overlaps of its
-springs (biaxial46 at the paper's Kn: 1.7 % of the diameter on average, up to 19 % of R6). By
-default (``overlaps = frozen``) pymunk's position correction is off (``collision_bias = 1``): contacts
-are rigid at the separation they have, and new contacts penetrate by at most one step's approach. A
-contact that opens and closes again does so at zero overlap, so a run from a soft state dilates more
-than one from a stiff state (``crossdem stiffness`` runs pymunk from both). ``overlaps = relax`` turns
-the correction on (time constant ``relax_time_s``): the overlaps are pushed out by pseudo-velocities
-at the start, which inflates the specimen further; not the default. ``meta.json`` records the
-overlaps at the start and at the end (``initial_overlap``, ``final_overlap``).
-
-What it cannot represent (``NOT_REPRESENTED``), and the rule of ``check``:
-- refused: cohesion (``coulomb.cohesion``, ``wall_cohesion`` > 0), tension (``normal_spring.tension
-  = allow``): rigid contacts only push and slip at ``tan(phi) Fn``; these change the physics even in
-  the rigid limit;
-- dropped (the rigid limit): Kn, Kt, the normal form (total / incremental), the lever (R or
-  R - overlap/2: pymunk's lever is the centre-to-contact-point distance), the dashpots (beta);
-- a case without ``[specimen]`` is refused: its outputs (overlaps, contact durations, the
-  restitution of the spring-dashpot, a resting overlap m g / Kn) are stiffness-specific. A specimen
-  case (the biaxial test) runs as "the rigid limit", compared only on its peak stress ratio,
-  dilatancy rate and fabric (``RIGID_INDEPENDENT``, used by ``crossdem.compare``); strains to peak,
-  elastic volume change, coordination and force anisotropies depend on the stiffness (see
-  ``crossdem stiffness``). ``scope = "any"`` (Python API only, for the engine's own sanity tests)
-  lets a contact-level case run.
-Energies other than the kinetic ones are NaN (no springs, no dissipation account).
+``RigidSim(case, ...)`` builds the space (discs, walls, servo bodies) and runs stages through the
+shared stage loop (``reference_dem.stages.run_stage``); ``frictions`` maps the case's friction to
+pymunk's per-shape values. The mapping table and why it is so: the package docstring (``adapters.rigid``).
 """
 from __future__ import annotations
 
 import math
-import shutil
-import sys
-import time
-from pathlib import Path
 
 import numpy as np
 
-from reference_dem.errors import EngineFailedError, EngineMissingError, UnsupportedEffectError
-
-from .external import ExternalAdapter
+from reference_dem.errors import EngineFailedError, EngineMissingError
+from reference_dem.stages import StageReport, run_stage
 
 DEFAULT_ITERATIONS = 100
 NO_SLIP_FRICTION = 1.0e12
 DISC, WALL = 1, 2                      # collision types
 
-NOT_REPRESENTED = {
-    "normal_spring.kn": "dropped: contacts are rigid (no normal stiffness; overlaps are the solver's residual)",
-    "normal_spring.form": "dropped: no spring, so total and incremental are the same",
-    "normal_spring.tension = allow": "refused: a rigid contact only pushes",
-    "tangential_spring.kt": "dropped: sticking contacts are rigid (no elastic tangential displacement)",
-    "tangential_spring.lever": "dropped: the lever is the centre-to-contact-point distance (R - overlap/2)",
-    "dashpots.beta": "dropped: plastic impacts (elasticity 0) unless the engine option restitution is given",
-    "coulomb.cohesion": "refused: Chipmunk's friction cap is mu Fn, without a cohesion term",
-    "coulomb.wall_cohesion": "refused: as coulomb.cohesion",
-}
-# the comparison quantities (crossdem.compare) that have a rigid limit
-RIGID_INDEPENDENT = ("peak_stress_ratio", "dilatancy_rate", "fabric_a_peak", "fabric_theta_peak_deg")
 
-
-def _pymunk():
+def pymunk_module():
     try:
         import pymunk
         import pymunk.batch
     except ImportError as e:
         raise EngineMissingError(f"pymunk is not importable ({e}): install it with `pip install pymunk`") from None
     return pymunk
-
-
-class InProcessProfile:
-    """What the CLI and the comparison ask an engine profile: which() and version()."""
-    executable = "pymunk"
-
-    def which(self) -> str:
-        pm = _pymunk()
-        return str(Path(pm.__file__).parent)
-
-    def version(self, *_) -> str:
-        pm = _pymunk()
-        return f"pymunk {pm.version} (Chipmunk2D {pm.chipmunk_version.split('-')[0]})"
 
 
 def frictions(case) -> tuple[float, float, float, float]:
@@ -143,7 +49,7 @@ class RigidSim:
     def __init__(self, case, iterations: int = DEFAULT_ITERATIONS, restitution: float = 0.0,
                  overlaps: str = "frozen", relax_time_s: float = 0.01, servo: str = "implicit",
                  series_force: str = "mean"):
-        pm = _pymunk()
+        pm = pymunk_module()
         self.pm, self.case = pm, case
         self.dt = case.dt
         self.servo_mode = servo
@@ -362,7 +268,11 @@ class RigidSim:
             out.append(t)
         return out
 
-    def advance(self):
+    def advance(self, nsteps: int = 1):
+        for _ in range(nsteps):
+            self._advance_one()
+
+    def _advance_one(self):
         """One step n -> n+1: servo targets (and, explicit, velocities from F_w(n), C11), then pymunk's step."""
         if self._servo:
             pts = self.wall_points()
@@ -477,177 +387,22 @@ class RigidSim:
         return writer.snapshot(self.step, self.t, self.stage_name, label, self.particles_table(),
                                self.contacts_table())
 
-    def run_stage(self, stage, writer=None, progress=None) -> dict:
-        """As the reference's stage loop: series every series_every steps, periodic snapshots, criteria every
-        check_every steps of the stage, a series row and a snapshot at the stage's end."""
-        c = self.case
+    # -------------------------------------------------------------- the stage loop's hooks (reference_dem.stages)
+    def begin_stage(self, stage) -> None:
         self.stage_name = stage.name
         self.set_motions(stage.walls)
-        self.stage_h0 = self.specimen_height() if c.specimen else None
-        t0 = time.perf_counter()
-        first = self.step
-        total = int(math.ceil(stage.duration / c.dt - 1e-9))
-        reason = "duration"
-        done = 0
-        while done < total:
-            self.advance()
-            done += 1
-            if writer is not None and self.step % c.series_every == 0:
-                writer.series(self.series_row())
-            if writer is not None and c.snapshot_every and self.step % c.snapshot_every == 0:
-                self.write_snapshot(writer, "periodic")
-            if progress is not None and (done % 500 == 0 or done == total):
-                progress(self, stage, done, total)
-            if stage.until and done % stage.check_every == 0 and self.criteria_met(stage.until):
-                reason = "criteria met: " + ", ".join(f"{k} {v}" for k, v in stage.until.items())
-                break
-        if writer is not None:
-            if self.step % c.series_every != 0:
-                writer.series(self.series_row())
-            self.write_snapshot(writer, f"end of {stage.name}")
-            if stage.save_state:
-                writer.state(f"state_{stage.name}.json", self.state())
-        if progress is not None and hasattr(progress, "stage_done"):
-            progress.stage_done(self, stage, reason)
-        return {"name": stage.name, "steps": self.step - first, "t_end": self.t, "reason": reason,
-                "wall_time_s": time.perf_counter() - t0}
+        self.stage_h0 = self.specimen_height() if self.case.specimen else None
+
+    def checks_to_skip(self, stage, done: int) -> int:
+        return 0                     # every check point is evaluated
+
+    def record_series(self, writer) -> None:
+        if writer is not None:       # series_row() restarts the mean wall force: only for rows written
+            writer.series(self.series_row())
+
+    def run_stage(self, stage, writer=None, progress=None) -> StageReport:
+        """The shared stage loop (``reference_dem.stages.run_stage``): series every series_every steps,
+        periodic snapshots, criteria every check_every steps of the stage, on_timeout, save_state."""
+        return run_stage(self, stage, self.case, writer, progress)
 
 
-def _overlap_stats(ov, case) -> dict:
-    r_min = float(case.particles.r.min())
-    return {"max_over_r": float(np.max(ov) / r_min) if len(ov) else 0.0,
-            "mean_m": float(np.mean(ov)) if len(ov) else 0.0, "r_min": r_min}
-
-
-class PymunkAdapter(ExternalAdapter):
-    """The rigid-contact limit. Runs in-process (no subprocess); branches start, as for every external
-    engine, from the state the reference prepared (``ExternalAdapter.run``)."""
-    name = "pymunk"
-    supported_effects = frozenset({"gravity", "normal_spring", "tangential_spring", "dashpots", "coulomb"})
-    rigid_limit = True
-    not_represented = NOT_REPRESENTED
-    rigid_independent = RIGID_INDEPENDENT
-
-    def check(self, case, scope: str = "specimen") -> None:
-        super().check(case)
-        if scope not in ("specimen", "any"):
-            from reference_dem.errors import CaseError
-            raise CaseError("pymunk scope", scope, "'specimen' or 'any'")
-        if case.param("normal_spring", "tension") != "clip":
-            raise UnsupportedEffectError(self.name, "normal_spring.tension = allow", NOT_REPRESENTED[
-                "normal_spring.tension = allow"])
-        if case.has("coulomb"):
-            for k in ("cohesion", "wall_cohesion"):
-                if case.param("coulomb", k) > 0:
-                    raise UnsupportedEffectError(self.name, f"coulomb.{k} > 0", NOT_REPRESENTED[f"coulomb.{k}"])
-        if scope == "specimen" and case.specimen is None:
-            raise UnsupportedEffectError(
-                self.name, "a case without [specimen]",
-                "pymunk is the rigid-contact limit (no Kn, Kt, dashpots); the outputs of a case without a specimen "
-                "(overlaps, contact durations, the restitution of the spring-dashpot, a resting overlap m g / Kn) "
-                "are stiffness-specific. Specimen cases run as the rigid limit; compare them on "
-                + ", ".join(RIGID_INDEPENDENT))
-
-    def profile(self, **_) -> InProcessProfile:
-        return InProcessProfile()
-
-    @staticmethod
-    def _options(iterations=DEFAULT_ITERATIONS, restitution=0.0, overlaps="frozen", relax_time_s=0.01,
-                 servo="implicit", series_force="mean", **_):
-        from reference_dem.errors import CaseError
-        try:
-            iterations = int(iterations)
-            restitution = float(restitution)
-            relax_time_s = float(relax_time_s)
-        except (TypeError, ValueError):
-            raise CaseError("--engine-opt", {"iterations": iterations, "restitution": restitution},
-                            "an integer iterations, a number restitution") from None
-        if iterations < 1:
-            raise CaseError("--engine-opt iterations", iterations, "an integer >= 1")
-        if not 0.0 <= restitution <= 1.0:
-            raise CaseError("--engine-opt restitution", restitution, "a number in [0, 1]")
-        if overlaps not in ("frozen", "relax"):
-            raise CaseError("--engine-opt overlaps", overlaps, "'frozen' or 'relax'")
-        if not relax_time_s > 0:
-            raise CaseError("--engine-opt relax_time_s", relax_time_s, "a positive time in s")
-        if servo not in ("implicit", "explicit"):
-            raise CaseError("--engine-opt servo", servo, "'implicit' or 'explicit'")
-        if series_force not in ("mean", "step"):
-            raise CaseError("--engine-opt series_force", series_force, "'mean' or 'step'")
-        return {"iterations": iterations, "restitution": restitution, "overlaps": overlaps,
-                "relax_time_s": relax_time_s, "servo": servo, "series_force": series_force}
-
-    def run(self, case, out_dir, force_dt: bool = False, progress=None, command=None, case_text=None,
-            scope: str = "specimen", **options) -> dict:
-        self.check(case, scope)
-        self._options(**options)
-        if not case.branches:
-            return {case.name: self.run_one(case, out_dir, command, case_text, scope=scope, **options)}
-        return super().run(case, out_dir, force_dt=force_dt, progress=progress, command=command,
-                           case_text=case_text, **options)
-
-    def run_one(self, case, out_dir, command=None, case_text=None, scope: str = "specimen", progress=None,
-                **options) -> dict:
-        from reference_dem.case import dump_toml
-        from reference_dem.results import RunWriter
-        from reference_dem.timestep import critical_step
-        self.check(case, scope)
-        opts = self._options(**options)
-        prof = self.profile()
-        prof.which()
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        if (out / "engine").exists():
-            shutil.rmtree(out / "engine")
-        t_start = time.perf_counter()
-        e = case.effects
-        dropped = {k: dict(v.params) for k, v in e.items() if k in ("normal_spring", "tangential_spring", "dashpots")}
-        fd, fw, mu, mu_w = frictions(case)
-        meta = {"case_name": case.name, "case_file": case.source, "case": case.raw,
-                "engine": {"name": self.name, "version": prof.version(), "executable": "in-process",
-                           "python": sys.version.split()[0], **opts,
-                           "pair_friction": {"disc-disc": mu, "disc-wall": mu_w},
-                           "shape_friction": {"disc": fd, "wall": fw},
-                           "rigid_limit": {"dropped": dropped, "not_represented": NOT_REPRESENTED,
-                                           "compare_only": list(RIGID_INDEPENDENT)}},
-                "command": command if command is not None else sys.argv, "dt": case.dt,
-                "dt_crit": critical_step(case)[0], "n_particles": case.particles.n, "thickness": case.thickness,
-                "density": case.density,
-                "walls": [{"name": w.name, "point": w.point, "normal": w.normal} for w in case.walls],
-                "effects": {k: dict(v.params) for k, v in e.items()}, "velocity_convention": "whole-step",
-                "specimen": dict(case.specimen) if case.specimen else None,
-                "solid_area": float(np.sum(np.pi * case.particles.r ** 2))}
-        writer = RunWriter(out, meta, case_text if case_text is not None else dump_toml(case.raw),
-                           [w.name for w in case.walls])
-        reports = []
-        sim = None
-        try:
-            sim = RigidSim(case, **opts)
-            ov0 = sim.contacts_table()["overlap"]
-            writer.meta["initial_overlap"] = _overlap_stats(ov0, case)
-            sim.stage_name = case.stages[0].name
-            writer.series(sim.series_row())
-            sim.write_snapshot(writer, "initial")
-            for stage in case.stages:
-                reports.append(sim.run_stage(stage, writer, progress))
-        except KeyboardInterrupt:
-            writer.finish("interrupted", steps=sim.step if sim else 0, error="interrupted by the user",
-                          wall_time_s=time.perf_counter() - t_start)
-            raise
-        except (EngineFailedError, ValueError, ArithmeticError) as err:
-            writer.finish("failed", steps=sim.step if sim else 0, error=str(err),
-                          wall_time_s=time.perf_counter() - t_start)
-            raise EngineFailedError(str(err)) from err
-        wall = time.perf_counter() - t_start
-        nan = float("nan")
-        ov = sim.contacts_table()["overlap"]
-        writer.finish("complete", steps=sim.step, t_end=sim.t, wall_time_s=wall,
-                      step_time_us=1e6 * sum(r["wall_time_s"] for r in reports) / max(sim.step, 1),
-                      stages=reports, plan=[f"pymunk rigid contacts, {opts['iterations']} iterations",
-                                            f"friction disc-disc {mu:.6g}, disc-wall {mu_w:.6g}",
-                                            f"elasticity {opts['restitution']:g}, overlaps {opts['overlaps']}"]
-                      + (["gravity"] if case.has("gravity") else []),
-                      energy={"balance_error_J": nan, "balance_error_rel": nan,
-                              "note": "rigid contacts: kinetic energies only"},
-                      final_overlap=_overlap_stats(ov, case))
-        return writer.meta

@@ -1,197 +1,36 @@
-"""LIGGGHTS-PUBLIC 3.8.0 (Debian package ``liggghts``): template, profile and reader.
-
-Template (pure text, no subprocess): a case becomes one deterministic input deck ``in.deck``, a
-data file ``discs.data`` and one STL mesh per wall (in strips). Profile: ``liggghts -echo screen
--in in.deck`` serially or under ``mpirun -np N`` (``--engine-opt np=N``), unbuffered. Mapping (the
-same table is in ARCHITECTURE.md; facts from ../shared/docs/notes/engines-yade-liggghts.md and
-the LIGGGHTS-PUBLIC sources):
-
-| case | LIGGGHTS |
-|---|---|
-| 2D discs (C1) | `dimension 2`, `boundary f f p`, `fix enforce2d`; `read_data` with density rho t (LIGGGHTS' 2D mass is pi r^2 density); `fix nve/sphere` uses I = m r^2 / 2 in 2D |
-| normal_spring (total, clip) | `pair_style gran model hooke/stiffness tangential history absolute_damping on limitForce on`, `kn` per type pair (1 disc, 2 wall) |
-| normal_spring tension = allow | `limitForce off` (only without coulomb: LIGGGHTS' cap uses abs(Fn)) |
-| tangential_spring (lever contact_point) | `kt` per type pair; LIGGGHTS' lever is R - overlap/2 for pairs and walls |
-| dashpots | `gamman_abs = beta Kn`, `gammat_abs = beta Kt` (tangential dashpot only while sticking, as C9) |
-| coulomb | `coefficientFriction` tan(phi) disc-disc, tan(wall_phi) disc-wall |
-| gravity | `fix gravity g vector 0 -1 0`, only if listed |
-| walls (axis-aligned lines) | STL meshes spanning the fixed box in strips, `fix mesh/surface/stress`, all in one `fix wall/gran` |
-| fixed / velocity walls | `fix move/mesh linear/variable`, velocities from index-style lists advanced by `next` per stage |
-| servo wall (C11) | `fix mesh/surface/stress/servo`, axis = wall normal, target_val F_t, vel_max v_max, kp = G F_t / v_max (LIGGGHTS: v = vel_max kp (F_t - abs(F))/F_t) |
-| velocity / rest stage of a servo wall | the same servo with target 2^996 and kp = abs(v) / vel_max (exact); at rest kp 0 |
-| stages, stop criteria | `run N pre no post no` in chunks up to the next check, snapshot or series row; equal-style variables and `if ... jump` |
-| start (C10) | one step early, from x(-dt) = x(0) - dt v(-dt/2): LIGGGHTS' first step lands on x(0) and evaluates F(0) exactly as the reference |
-
-Refused before any file is written: cohesion, incremental normal spring, tension 'allow' with a
-slip law, lever 'radius' with a tangential spring, a tangential spring without a slip law when
-the normal force can be clipped to zero (LIGGGHTS caps at mu abs(Fn) even for a huge mu),
-walls that are not axis-aligned or that move along themselves (meshes must stay inside the box),
-a servo target that changes during the run (LIGGGHTS' gain is relative to the target), several
-servo v_max on one wall or a faster velocity stage (vel_max is read at set-up only), wall speeds
-of skin / (2 dt) or more.
-
-Differences that remain (measured in tests/test_liggghts.py): LIGGGHTS projects the shear
-displacement onto the new tangent plane where the reference turns it exactly (O(dtheta^2) per
-step); after a stage change a servo-mesh wall follows its new motion one step late (LIGGGHTS
-computes a servo's velocity at the end of a step, before the stage check); the rotation angle
-theta is not integrated (NaN); the series has kinetic energies only.
-
-Reader: LIGGGHTS' own output (rows printed at the chunk ends, ``write_dump`` snapshots) into the
-common format. The local computes recompute forces at the end of the step with the whole-step
-velocities, so the reader rebuilds each contact force as LIGGGHTS applied it: the overlap and the
-shear history as dumped, the half-step velocities v(n-1/2) = v(n) - dt f(n) / 2m of both bodies,
-the wall's velocity in that step (fixed walls 0, moved walls their stage velocity, servo walls
-from a two-step window of their position).
-"""
+"""LIGGGHTS template: a case as the input deck ``in.deck``, the data file ``discs.data`` and one STL mesh
+per wall (pure text, no subprocess); the mapping table is in the package's docstring."""
 from __future__ import annotations
 
 import math
-import os
-import shutil
-from pathlib import Path
 
 import numpy as np
 
-from reference_dem.errors import CaseError, EngineMissingError, ResultError, UnsupportedEffectError
+from reference_dem.stages import plan_stages
 
-from .external import fmt as _f, wall_axis, ExternalAdapter, Profile
+from ..external import fmt as _f, wall_axis
 
 HUGE_TARGET = 2.0 ** 996     # servo target of a wall moving at a prescribed speed (|F| is lost against it)
 STRIP_DIAMETERS = 3.0        # strip length in disc diameters (long triangles trip an assertion, see the notes)
-SLIP_TOL = 1e-12             # |kt shear| >= cap (1 - SLIP_TOL): the contact slid in its last step
-VERSION_PREFIX = "LIGGGHTS (Version"
 
 
-def _axis(wall) -> tuple[int, int]:
+def mesh_axis(wall) -> tuple[int, int]:
     return wall_axis(wall, "liggghts", "LIGGGHTS mesh walls here are axis-aligned strips spanning the box")
 
 
-# ----------------------------------------------------------------------------- profile
-class LiggghtsProfile(Profile):
-    """``liggghts`` serially, or under ``mpirun -np N``; output unbuffered (an MPI abort swallows buffered text)."""
-
-    def __init__(self, np_ranks: int = 1, timeout_s: float = 3600.0):
-        prefix, env = [], {}
-        self.np = np_ranks
-        if np_ranks > 1:
-            prefix = ["mpirun", "-np", str(np_ranks)]
-            if hasattr(os, "geteuid") and os.geteuid() == 0:
-                prefix.insert(1, "--allow-run-as-root")
-            if np_ranks > (os.cpu_count() or 1):
-                prefix.insert(1, "--oversubscribe")
-            env = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
-                   "OMPI_MCA_btl_vader_single_copy_mechanism": "none"}
-        if shutil.which("stdbuf"):
-            prefix += ["stdbuf", "-o0", "-e0"]
-        super().__init__("liggghts", "install it with `apt-get install liggghts`", prefix=prefix, env=env,
-                         timeout_s=timeout_s)
-
-    def which(self) -> str:
-        path = super().which()
-        if self.np > 1 and shutil.which("mpirun") is None:
-            raise EngineMissingError("executable 'mpirun' not found on PATH (needed for np > 1): install it with "
-                                     "`apt-get install openmpi-bin`")
-        return path
-
-    def version(self, args=("-log", "none", "-h")) -> str:
-        text = Profile.version(self, args)          # -log none: no log.liggghts in the caller's directory
-        return text if text.startswith(VERSION_PREFIX) else f"unknown ({text[:80]})"
-
-
-# ----------------------------------------------------------------------------- adapter
-class LiggghtsAdapter(ExternalAdapter):
-    name = "liggghts"
-    supported_effects = frozenset({"gravity", "normal_spring", "tangential_spring", "dashpots", "coulomb"})
-
-    def check(self, case) -> None:
-        if case.branches and self.prepare_with_reference:
-            # the main stages are the reference's (ExternalAdapter.run); LIGGGHTS runs each branch
-            from reference_dem.case import branch_case, state_of_case
-            for b in case.branches:
-                self.check(branch_case(case, b, state_of_case(case)))
-            return
-        super().check(case)
-        e = case.effects
-        ns = e["normal_spring"].params
-        if ns["form"] != "total":
-            raise UnsupportedEffectError(self.name, "normal_spring.form = incremental",
-                                         "hooke/stiffness uses the total overlap")
-        if ns["tension"] != "clip" and "coulomb" in e:
-            raise UnsupportedEffectError(self.name, "normal_spring.tension = allow with coulomb",
-                                         "with limitForce off LIGGGHTS caps the tangential force at mu abs(Fn), "
-                                         "so a tensile contact still has friction")
-        if "tangential_spring" in e and e["tangential_spring"].params["lever"] != "contact_point":
-            raise UnsupportedEffectError(self.name, "tangential_spring.lever = radius",
-                                         "LIGGGHTS' lever arm is R - overlap/2 (set lever = \"contact_point\")")
-        if "coulomb" in e:
-            c = e["coulomb"].params
-            if c["cohesion"] > 0 or c["wall_cohesion"] > 0:
-                raise UnsupportedEffectError(self.name, "coulomb.cohesion",
-                                             "tangential history has no cohesion C in the slip law")
-        elif "tangential_spring" in e and ns["tension"] == "clip" and "dashpots" in e:
-            raise UnsupportedEffectError(self.name, "tangential_spring without coulomb",
-                                         "LIGGGHTS always caps the tangential force at mu abs(Fn): where the dashpot "
-                                         "clips Fn to 0 it would release the spring, which the case does not do")
-        skin = case.skin
-        vlim = skin / (2.0 * case.dt)
-        for w in case.walls:
-            _axis(w)
-            servo = [st.walls[w.name] for st in case.stages if st.walls[w.name].kind == "servo"]
-            if servo:
-                vmaxes = {m.v_max for m in servo}
-                if len(vmaxes) > 1:
-                    raise UnsupportedEffectError(self.name, f"wall '{w.name}' servo v_max {sorted(vmaxes)}",
-                                                 "LIGGGHTS reads a servo's vel_max only at set-up: all servo stages of "
-                                                 "a wall need the same v_max")
-                for st in case.stages:
-                    m = st.walls[w.name]
-                    if m.kind == "velocity" and math.hypot(*m.velocity) > servo[0].v_max:
-                        raise UnsupportedEffectError(self.name, f"wall '{w.name}' velocity {list(m.velocity)} in "
-                                                     f"stage '{st.name}'", "a servo wall moves at most at its servo "
-                                                     f"v_max {servo[0].v_max:g} m/s in LIGGGHTS")
-        for st in case.stages:
-            for w in case.walls:
-                m = st.walls[w.name]
-                if m.kind == "velocity":
-                    vx, vy = m.velocity
-                    along = vx * w.normal[0] + vy * w.normal[1]
-                    if abs(vx * w.normal[1] - vy * w.normal[0]) > 1e-12 * max(abs(along), 1e-300):
-                        raise UnsupportedEffectError(self.name, f"wall '{w.name}' velocity {[vx, vy]}",
-                                                     "a mesh wall may only move along its normal (its strips "
-                                                     "span the fixed box and would leave it)")
-                    speed = abs(along)
-                elif m.kind == "servo":
-                    if m.target_scale:
-                        raise UnsupportedEffectError(self.name, f"wall '{w.name}' servo target_scale",
-                                                     "LIGGGHTS' servo gain is relative to its target (v = vel_max kp "
-                                                     "(F_t - |F|)/F_t), so a target that changes during the run "
-                                                     "cannot keep the gain G of C11")
-                    speed = m.v_max
-                else:
-                    speed = 0.0
-                if speed >= vlim:
-                    raise UnsupportedEffectError(self.name, f"wall '{w.name}' speed {speed:g} m/s in stage "
-                                                 f"'{st.name}'", f"LIGGGHTS needs wall speeds below skin/(2 dt) = "
-                                                 f"{vlim:g} m/s (raise neighbours.skin)")
-
-    def profile(self, np: int | str = 1, timeout_s: float = 3600.0, **_) -> Profile:
-        try:
-            n = int(np)
-        except (TypeError, ValueError):
-            raise CaseError("--engine-opt np", np, "a whole number of MPI ranks >= 1") from None
-        if n < 1 or float(np) != n:
-            raise CaseError("--engine-opt np", np, "a whole number of MPI ranks >= 1")
-        return LiggghtsProfile(n, timeout_s=float(timeout_s))
-
-    # -------------------------------------------------------------- template
-    def write_input(self, case, engine_dir: Path, **_) -> list[str]:
-        for name, text in deck(case).items():
-            (engine_dir / name).write_text(text)
-        return ["-echo", "screen", "-in", "in.deck", "-log", "log.liggghts"]
-
-    # -------------------------------------------------------------- reader
-    def read_output(self, case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
-        return read_liggghts(case, engine_dir, out_dir, meta)
+def contact_params(case):
+    e = case.effects
+    kn = e["normal_spring"].params["kn"]
+    kt = e["tangential_spring"].params["kt"] if "tangential_spring" in e else 0.0
+    beta = e["dashpots"].params["beta"] if "dashpots" in e else 0.0
+    if "coulomb" in e:
+        mu = math.tan(math.radians(e["coulomb"].params["phi_deg"]))
+        mu_w = math.tan(math.radians(e["coulomb"].params["wall_phi_deg"]))
+    else:
+        mu = mu_w = math.inf
+    return dict(kn=kn, kt=kt, cn=beta * kn, ct=beta * kt, mu=mu, mu_w=mu_w,
+                clip=e["normal_spring"].params["tension"] == "clip", rot="tangential_spring" in e,
+                wall_tang="tangential_spring" in e and ("coulomb" not in e or mu_w > 0))
 
 
 # ----------------------------------------------------------------------------- template
@@ -225,7 +64,7 @@ def _box(case):
                 d += m.v_max * st.duration
         travel = max(travel, d)
     walled = min(travel, 2.0 * size)
-    faces = {_axis(w) for w in case.walls}          # (axis, sense): a wall facing +x bounds the low-x side
+    faces = {mesh_axis(w) for w in case.walls}          # (axis, sense): a wall facing +x bounds the low-x side
     pad = 2.0 * rmax + case.skin
 
     def margin(axis, sense):
@@ -238,7 +77,7 @@ def _box(case):
 def _stl(wall, point, box, dmax: float) -> str:
     """The wall line through point inside the box as strips of two triangles each, z in [-zh/2, zh/2]."""
     xlo, xhi, ylo, yhi, zlo, zhi = box
-    axis, _ = _axis(wall)
+    axis, _ = mesh_axis(wall)
     lo, hi = (ylo, yhi) if axis == 0 else (xlo, xhi)
     eps = 1e-6 * (hi - lo)
     lo, hi = lo + eps, hi - eps
@@ -299,13 +138,14 @@ def _setup_acceleration(case, x, v, w, wall_points):
     """LIGGGHTS' set-up force (run with set-up): as a step, but no shear history increment, so a
     contact's tangential force is its dashpot alone (stick branch, also on frictionless walls), and
     mesh walls at rest. Returns the accelerations (with gravity) and angular accelerations."""
-    P = _params(case)
+    P = contact_params(case)
     p = case.particles
     r = np.asarray(p.r, float)
     m = case.mass()
     inertia = case.inertia()
     f = np.zeros_like(x)
     tq = np.zeros(len(r))
+    roll = case.effects["rolling_resistance"].params if case.has("rolling_resistance") else None
     i, j = _pairs(x, r)
     if len(i):
         d = x[j] - x[i]
@@ -326,6 +166,10 @@ def _setup_acceleration(case, x, v, w, wall_points):
         np.add.at(f[:, 1], j, fy)
         np.add.at(tq, i, -ci * ft)
         np.add.at(tq, j, -cj * ft)
+        if roll:      # rolling_friction cdt: mu_r R1 R2/(R1+R2) Kn delta against the relative spin
+            mr = roll["mu_r"] * r[i] * r[j] / (r[i] + r[j]) * P["kn"] * delta * np.sign(w[i] - w[j])
+            np.add.at(tq, i, -mr)
+            np.add.at(tq, j, mr)
     for k, wl in enumerate(case.walls):
         wn = np.asarray(wl.normal, float)
         delta = r - ((x[:, 0] - wall_points[k][0]) * wn[0] + (x[:, 1] - wall_points[k][1]) * wn[1])
@@ -340,6 +184,8 @@ def _setup_acceleration(case, x, v, w, wall_points):
         f[hit, 0] -= fn * nx - ft * ny
         f[hit, 1] -= fn * ny + ft * nx
         tq[hit] -= ci * ft
+        if roll:      # walls: mu_r R Kn delta against the spin
+            tq[hit] -= roll["wall_mu_r"] * r[hit] * P["kn"] * delta[hit] * np.sign(w[hit])
     a = f / m[:, None]
     if case.has("gravity"):
         a[:, 1] -= case.param("gravity", "g")
@@ -399,7 +245,7 @@ def _wall_kinds_one(case, wall) -> str:
     return "servo" if "servo" in kinds else "moved" if "velocity" in kinds else "static"
 
 
-def _wall_kinds(case) -> list[str]:
+def wall_kinds(case) -> list[str]:
     """'static' (fixed throughout), 'moved' (fixed / velocity stages: move/mesh), 'servo' (a servo in some stage)."""
     return [_wall_kinds_one(case, w) for w in case.walls]
 
@@ -483,7 +329,7 @@ def deck(case) -> dict[str, str]:
     box = _box(case)
     dmax = 2.0 * float(p.r.max())
     nw = len(case.walls)
-    kinds = _wall_kinds(case)
+    kinds = wall_kinds(case)
     rot = "tangential_spring" in e
     kn = e["normal_spring"].params["kn"]
     clip = e["normal_spring"].params["tension"] == "clip"
@@ -528,7 +374,11 @@ def deck(case) -> dict[str, str]:
               pairs("coefficientFriction", 1e30)]
     else:
         L += ["# no tangential force at all: mu 0", pairs("coefficientFriction", 0.0)]
-    model = "model hooke/stiffness tangential history"
+    if "rolling_resistance" in e:
+        r = e["rolling_resistance"].params
+        L += ["# rolling_resistance (CDT): M = mu_r R_eff Kn delta against the relative spin, R_eff = R1 R2/(R1+R2),",
+              "# walls R - overlap/2", pairs("coefficientRollingFriction", r["mu_r"], r["wall_mu_r"])]
+    model = "model hooke/stiffness tangential history" + (" rolling_friction cdt" if "rolling_resistance" in e else "")
     opts = "absolute_damping on limitForce " + ("on" if clip else "off")
     L += [f"pair_style gran {model} {opts}", "pair_coeff * *", ""]
 
@@ -644,8 +494,9 @@ def deck(case) -> dict[str, str]:
     if se != 1:
         L.append(series_cmd)
     L += ["variable snapcode equal 0"] + S + [""]
-    for k, st in enumerate(case.stages):
-        total = int(math.ceil(st.duration / case.dt - 1e-9))
+    plans = plan_stages(case)           # the schedule (reference_dem.stages): steps, check points, on_timeout
+    for plan in plans:
+        k, st, total = plan.index, plan.stage, plan.steps
         L.append(f"# ---- stage {k} '{st.name}': at most {total} steps"
                  + (f", until {dict(st.until)} (checked every {st.check_every} steps)" if st.until else ""))
         L.append(f"variable stagek equal {k}")
@@ -694,229 +545,13 @@ def deck(case) -> dict[str, str]:
         if se != 1:
             L += [f'if "${{seriesdue}} == 0" then "{series_cmd}"']
         L += ["variable snapcode equal 2"] + S
-        L += [f'print "{k},${{stepnow}},${{reason}}" append lig_stages.csv screen no', ""]
+        L.append(f'print "{k},${{stepnow}},${{reason}}" append lig_stages.csv screen no')
+        if plan.fails_on_timeout:
+            L.append('if "${reason} == 0" then "jump SELF stages_failed"   # on_timeout = fail: no further stage')
+        L.append("")
+    if any(plan.fails_on_timeout for plan in plans):
+        L.append("label stages_failed")
     L += ['print "${stepnow}" file lig_done.txt screen no', ""]
     files["in.deck"] = "\n".join(L)
     return files
 
-
-# ----------------------------------------------------------------------------- reader
-def _blocks(path: Path):
-    """Frames of a LAMMPS text dump (custom or local): yields (step, column names, 2D float array)."""
-    with open(path) as fh:
-        lines = fh.read().split("\n")
-    i, n = 0, len(lines)
-    while i < n:
-        if not lines[i].startswith("ITEM: TIMESTEP"):
-            i += 1
-            continue
-        step = int(lines[i + 1])
-        count = int(lines[i + 3])
-        j = i + 4
-        while not lines[j].startswith("ITEM: ATOMS") and not lines[j].startswith("ITEM: ENTRIES"):
-            j += 1
-        cols = lines[j].split()[2:]
-        rows = lines[j + 1:j + 1 + count]
-        arr = np.array([r.split() for r in rows], dtype=float).reshape(count, len(cols))
-        yield step, cols, arr
-        i = j + 1 + count
-
-
-def _params(case):
-    e = case.effects
-    kn = e["normal_spring"].params["kn"]
-    kt = e["tangential_spring"].params["kt"] if "tangential_spring" in e else 0.0
-    beta = e["dashpots"].params["beta"] if "dashpots" in e else 0.0
-    if "coulomb" in e:
-        mu = math.tan(math.radians(e["coulomb"].params["phi_deg"]))
-        mu_w = math.tan(math.radians(e["coulomb"].params["wall_phi_deg"]))
-    else:
-        mu = mu_w = math.inf
-    return dict(kn=kn, kt=kt, cn=beta * kn, ct=beta * kt, mu=mu, mu_w=mu_w,
-                clip=e["normal_spring"].params["tension"] == "clip", rot="tangential_spring" in e,
-                wall_tang="tangential_spring" in e and ("coulomb" not in e or mu_w > 0))
-
-
-def _contact_force(P, delta, vn, vt, shear_t, shear_mag, mu, tangential):
-    """The force on j as LIGGGHTS applied it: fn along n, ft along t (arrays)."""
-    fn = P["kn"] * delta + P["cn"] * vn
-    if P["clip"]:
-        fn = np.maximum(fn, 0.0)
-    if not tangential:
-        return fn, np.zeros_like(fn)
-    ft_el = P["kt"] * shear_t
-    cap = mu * np.abs(fn)
-    slid = P["kt"] * shear_mag >= cap * (1.0 - SLIP_TOL)
-    ft = np.where(slid, ft_el, ft_el + P["ct"] * vt)
-    return fn, ft
-
-
-def read_liggghts(case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
-    """Convert LIGGGHTS' native output into the common result format (reference_dem.results)."""
-    import pandas as pd
-    from reference_dem.results import RunWriter
-    d = Path(engine_dir)
-    if not (d / "lig_done.txt").exists():
-        raise ResultError(f"{d}: LIGGGHTS ended without finishing its stages (no lig_done.txt)")
-    try:
-        ser = pd.read_csv(d / "lig_series.csv")
-        snaps = pd.read_csv(d / "lig_snapshots.csv")
-        stages = pd.read_csv(d / "lig_stages.csv")
-        pblocks = list(_blocks(d / "lig_particles.dump"))
-        cblocks = list(_blocks(d / "lig_pairs.dump"))
-        wblocks = list(_blocks(d / "lig_wallc.dump")) if case.walls else [None] * len(pblocks)
-    except (OSError, ValueError, IndexError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
-        raise ResultError(f"{d}: unreadable LIGGGHTS output: {e}") from None
-    if not (len(snaps) == len(pblocks) == len(cblocks) == len(wblocks)) or len(stages) != len(case.stages):
-        raise ResultError(f"{d}: LIGGGHTS output is inconsistent: {len(snaps)} snapshots listed, "
-                          f"{len(pblocks)}/{len(cblocks)} dumped, {len(stages)} of {len(case.stages)} stages")
-    nw = len(case.walls)
-    dt = case.dt
-    names = [w.name for w in case.walls]
-    stage_names = [st.name for st in case.stages]
-    ends = stages.step.to_numpy()
-    P = _params(case)
-    kinds = _wall_kinds(case)
-    case_text = (Path(out_dir) / "case.toml").read_text()
-    meta = dict(meta)
-    version = _log_version(d / "log.liggghts")
-    if version:
-        meta.setdefault("engine", {})["version"] = version
-    writer = RunWriter(out_dir, {k: v for k, v in meta.items() if k != "status"}, case_text, names)
-    nan = float("nan")
-
-    def stage_of(step: int) -> int:
-        return int(min(np.searchsorted(ends, step, side="left"), len(ends) - 1))
-
-    for _, r in ser.iterrows():
-        step = int(r.step)
-        row = [step, step * dt, stage_names[stage_of(step)]]
-        for k in range(nw):
-            row += [float(r[f"w{k}_x"]), float(r[f"w{k}_y"]), float(r[f"w{k}_fx"]), float(r[f"w{k}_fy"])]
-        writer.series(row + [int(round(r.n_contacts)), float(r.e_kin_trans), float(r.e_kin_rot), nan, nan]
-                      + [nan] * 6)
-    for s in range(len(snaps)):
-        srow = snaps.iloc[s]
-        step, ks, code = int(srow.step), int(srow.stage), int(srow.code)
-        label = ("initial", "periodic", f"end of {stage_names[ks]}")[code]
-        pstep, pcols, parr = pblocks[s]
-        if pstep - 1 != step:       # LIGGGHTS' step 1 is the case's step 0
-            raise ResultError(f"{d}: snapshot {s} is step {step} but the particle dump has step {pstep}")
-        pt = {c: parr[:, i] for i, c in enumerate(pcols)}
-        order = np.argsort(pt["id"])
-        pt = {c: v[order] for c, v in pt.items()}
-        ids = pt["id"].astype(int)
-        n = len(ids)
-        idx = np.full(int(ids.max()) + 1 if n else 1, -1)
-        idx[ids] = np.arange(n)
-        m, r = pt["mass"], pt["radius"]
-        inertia = 0.5 * m * r * r
-        # the step's force saw v(n-1/2) = v(n) - dt f(n) / 2m (f with gravity) and omega likewise
-        vh = np.column_stack([pt["vx"] - 0.5 * dt * pt["fx"] / m, pt["vy"] - 0.5 * dt * pt["fy"] / m])
-        wh = pt["omegaz"] - 0.5 * dt * pt["tqz"] / inertia
-        x = np.column_stack([pt["x"], pt["y"]])
-        particles = {"id": ids - 1, "x": pt["x"], "y": pt["y"], "r": r, "vx": pt["vx"], "vy": pt["vy"],
-                     "omega": pt["omegaz"], "theta": np.full(n, nan)}    # no rotation angle in LIGGGHTS
-        # ---- disc-disc contacts: c_pp = tag_i tag_j periodic shear(3) delta
-        _, _, carr = cblocks[s]
-        cons = {"i": [], "j": [], "nx": [], "ny": [], "fn": [], "ft": [], "overlap": []}
-        if len(carr):
-            carr = carr[carr[:, 6] > 0.0]
-            ti, tj = carr[:, 0].astype(int), carr[:, 1].astype(int)
-            swap = ti > tj
-            a = idx[np.where(swap, tj, ti)]
-            b = idx[np.where(swap, ti, tj)]
-            # LIGGGHTS' shear belongs to the pair as (i, j) = (tag_i, tag_j): force on j is +kt shear
-            sgn = np.where(swap, -1.0, 1.0)
-            key = a * (n + 1) + b
-            _, first = np.unique(key, return_index=True)       # MPI: a pair may be listed by two ranks
-            sel = np.sort(first)
-            a, b, sgn, carr = a[sel], b[sel], sgn[sel], carr[sel]
-            dvec = x[b] - x[a]
-            dist = np.hypot(dvec[:, 0], dvec[:, 1])
-            nx, ny = dvec[:, 0] / dist, dvec[:, 1] / dist
-            delta = carr[:, 6]
-            vr = vh[a] - vh[b]
-            vn = vr[:, 0] * nx + vr[:, 1] * ny
-            shear = carr[:, 3:5] * sgn[:, None]
-            shear_t = -shear[:, 0] * ny + shear[:, 1] * nx
-            shear_mag = np.sqrt(carr[:, 3] ** 2 + carr[:, 4] ** 2 + carr[:, 5] ** 2)
-            vt = -vr[:, 0] * ny + vr[:, 1] * nx
-            if P["rot"]:
-                vt = vt + wh[a] * (r[a] - 0.5 * delta) + wh[b] * (r[b] - 0.5 * delta)
-            fn, ft = _contact_force(P, delta, vn, vt, shear_t, shear_mag, P["mu"], P["rot"])
-            cons = {"i": a, "j": b, "nx": nx, "ny": ny, "fn": fn, "ft": ft, "overlap": delta}
-        # ---- disc-wall contacts: c_pw = mesh tri tag shear(3) delta
-        if nw and len(wblocks[s][2]):
-            warr = wblocks[s][2]
-            warr = warr[warr[:, 6] > 0.0]
-            mesh = warr[:, 0].astype(int)
-            disc = idx[warr[:, 2].astype(int)]
-            order = np.lexsort((-warr[:, 6], mesh, disc))     # one row per disc and wall (the deepest)
-            warr, mesh, disc = warr[order], mesh[order], disc[order]
-            keep = np.ones(len(warr), bool)
-            keep[1:] = (mesh[1:] != mesh[:-1]) | (disc[1:] != disc[:-1])
-            warr, mesh, disc = warr[keep], mesh[keep], disc[keep]
-            normals = np.array([w.normal for w in case.walls])
-            nx, ny = -normals[mesh, 0], -normals[mesh, 1]
-            vwall = _wall_velocities(case, kinds, srow, ks, code, dt)
-            delta = warr[:, 6]
-            vr = vh[disc] - vwall[mesh]
-            vn = vr[:, 0] * nx + vr[:, 1] * ny
-            vt = -vr[:, 0] * ny + vr[:, 1] * nx
-            if P["wall_tang"]:
-                vt = vt + wh[disc] * (r[disc] - 0.5 * delta)
-            # the wall is body j: the force on it is +kt shear (LIGGGHTS' shear is the particle's)
-            shear_t = -warr[:, 3] * ny + warr[:, 4] * nx
-            shear_mag = np.sqrt(warr[:, 3] ** 2 + warr[:, 4] ** 2 + warr[:, 5] ** 2)
-            fn, ft = _contact_force(P, delta, vn, vt, shear_t, shear_mag, P["mu_w"], P["wall_tang"])
-            order = np.lexsort((mesh, disc))
-            for key, val in (("i", disc), ("j", -(mesh + 1)), ("nx", nx), ("ny", ny), ("fn", fn), ("ft", ft),
-                             ("overlap", delta)):
-                cons[key] = np.concatenate([np.asarray(cons[key], dtype=float), val[order]])
-        cons = {k: np.asarray(v) for k, v in cons.items()}
-        cons["i"] = cons["i"].astype(int)
-        cons["j"] = cons["j"].astype(int)
-        writer.snapshot(step, step * dt, stage_names[ks], label, particles, cons)
-    run = meta.get("engine_run", {})
-    steps = int(ser.step.iloc[-1])
-    starts = [0] + list(ends[:-1])
-    reasons = []
-    for k, st in enumerate(case.stages):
-        why = int(stages.reason.iloc[k])
-        reasons.append({"name": st.name, "steps": int(ends[k] - starts[k]), "t_end": float(ends[k] * dt),
-                        "reason": ("criteria met: " + ", ".join(f"{c} {v}" for c, v in st.until.items()))
-                        if why == 1 else "duration", "wall_time_s": nan})
-    wall = run.get("wall_time_s", nan)
-    writer.finish("complete", steps=steps, t_end=steps * dt, wall_time_s=wall,
-                  step_time_us=1e6 * wall / max(steps, 1), stages=reasons,
-                  energy={"balance_error_J": nan, "balance_error_rel": nan,
-                          "note": "LIGGGHTS' run reports kinetic energies only"})
-    return writer.meta
-
-
-def _wall_velocities(case, kinds, srow, ks: int, code: int, dt: float) -> np.ndarray:
-    """Velocity of each wall in the step that ended at this snapshot (what its contacts' dashpots saw)."""
-    st = case.stages[ks]
-    v = np.zeros((len(case.walls), 2))
-    for k, w in enumerate(case.walls):
-        m = st.walls[w.name]
-        if kinds[k] == "servo":
-            # the window holds the points of steps n-1 and n: v = (p(n) - p(n-1)) / dt
-            v[k] = [2.0 * (srow[f"w{k}_x"] - srow[f"w{k}_ax"]) / dt, 2.0 * (srow[f"w{k}_y"] - srow[f"w{k}_ay"]) / dt]
-        elif code == 0:           # the first step (to t = 0) ran with the wall's own motion, as the reference's F(0)
-            v[k] = w.motion.velocity if w.motion.kind == "velocity" else (0.0, 0.0)
-        elif m.kind == "velocity":
-            v[k] = m.velocity
-    return v
-
-
-def _log_version(path: Path) -> str | None:
-    try:
-        with open(path, errors="replace") as fh:
-            for line in fh:
-                if line.startswith(VERSION_PREFIX):
-                    return line.strip()
-    except OSError:
-        return None
-    return None

@@ -1,0 +1,174 @@
+"""LIGGGHTS-PUBLIC 3.8.0 (Debian package ``liggghts``): template, profile and reader.
+
+Template (pure text, no subprocess): a case becomes one deterministic input deck ``in.deck``, a
+data file ``discs.data`` and one STL mesh per wall (in strips). Profile: ``liggghts -echo screen
+-in in.deck`` serially or under ``mpirun -np N`` (``--engine-opt np=N``), unbuffered. Mapping (the
+same table is in ARCHITECTURE.md; facts from ../shared/docs/notes/engines-yade-liggghts.md and
+the LIGGGHTS-PUBLIC sources):
+
+| case | LIGGGHTS |
+|---|---|
+| 2D discs (C1) | `dimension 2`, `boundary f f p`, `fix enforce2d`; `read_data` with density rho t (LIGGGHTS' 2D mass is pi r^2 density); `fix nve/sphere` uses I = m r^2 / 2 in 2D |
+| normal_spring (total, clip) | `pair_style gran model hooke/stiffness tangential history absolute_damping on limitForce on`, `kn` per type pair (1 disc, 2 wall) |
+| normal_spring tension = allow | `limitForce off` (only without coulomb: LIGGGHTS' cap uses abs(Fn)) |
+| tangential_spring (lever contact_point) | `kt` per type pair; LIGGGHTS' lever is R - overlap/2 for pairs and walls |
+| dashpots | `gamman_abs = beta Kn`, `gammat_abs = beta Kt` (tangential dashpot only while sticking, as C9) |
+| coulomb | `coefficientFriction` tan(phi) disc-disc, tan(wall_phi) disc-wall |
+| gravity | `fix gravity g vector 0 -1 0`, only if listed |
+| rolling_resistance (CDT) | `rolling_friction cdt`, `coefficientRollingFriction` mu_r disc-disc, wall_mu_r disc-wall (|Fn| = Kn delta, R_eff = R1 R2/(R1+R2), walls R - overlap/2) |
+| walls (axis-aligned lines) | STL meshes spanning the fixed box in strips, `fix mesh/surface/stress`, all in one `fix wall/gran` |
+| fixed / velocity walls | `fix move/mesh linear/variable`, velocities from index-style lists advanced by `next` per stage |
+| servo wall (C11) | `fix mesh/surface/stress/servo`, axis = wall normal, target_val F_t, vel_max v_max, kp = G F_t / v_max (LIGGGHTS: v = vel_max kp (F_t - abs(F))/F_t) |
+| velocity / rest stage of a servo wall | the same servo with target 2^996 and kp = abs(v) / vel_max (exact); at rest kp 0 |
+| stages, stop criteria | generated from `reference_dem.stages.plan_stages`: `run N pre no post no` in chunks up to the next check, snapshot or series row; equal-style variables and `if ... jump`; `lig_stages.csv` logs each end (reason 1: criteria met); on_timeout = fail jumps past the later stages and the reader fails the run |
+| start (C10) | one step early, from x(-dt) = x(0) - dt v(-dt/2): LIGGGHTS' first step lands on x(0) and evaluates F(0) exactly as the reference |
+
+Refused before any file is written: cohesion, incremental normal spring, tension 'allow' with a
+slip law, lever 'radius' with a tangential spring, a tangential spring without a slip law when
+the normal force can be clipped to zero (LIGGGHTS caps at mu abs(Fn) even for a huge mu),
+walls that are not axis-aligned or that move along themselves (meshes must stay inside the box),
+a servo target that changes during the run (LIGGGHTS' gain is relative to the target), several
+servo v_max on one wall or a faster velocity stage (vel_max is read at set-up only), wall speeds
+of skin / (2 dt) or more.
+
+Differences that remain (measured in tests/test_liggghts.py): LIGGGHTS projects the shear
+displacement onto the new tangent plane where the reference turns it exactly (O(dtheta^2) per
+step); after a stage change a servo-mesh wall follows its new motion one step late (LIGGGHTS
+computes a servo's velocity at the end of a step, before the stage check); the rotation angle
+theta is not integrated (NaN); the series has kinetic energies only.
+
+Reader: LIGGGHTS' own output (rows printed at the chunk ends, ``write_dump`` snapshots) into the
+common format. The local computes recompute forces at the end of the step with the whole-step
+velocities, so the reader rebuilds each contact force as LIGGGHTS applied it: the overlap and the
+shear history as dumped, the half-step velocities v(n-1/2) = v(n) - dt f(n) / 2m of both bodies,
+the wall's velocity in that step (fixed walls 0, moved walls their stage velocity, servo walls
+from a two-step window of their position).
+"""
+from __future__ import annotations
+
+import math
+import os
+import shutil
+from pathlib import Path
+
+from reference_dem import effects
+from reference_dem.errors import CaseError, EngineMissingError
+
+from ..external import ExternalAdapter, Profile
+from .deck import HUGE_TARGET, STRIP_DIAMETERS, deck, mesh_axis, start_state
+from .reader import VERSION_PREFIX, read_liggghts
+
+__all__ = ["HUGE_TARGET", "STRIP_DIAMETERS", "LiggghtsAdapter", "LiggghtsProfile", "deck", "read_liggghts",
+           "start_state"]
+
+
+# ----------------------------------------------------------------------------- profile
+class LiggghtsProfile(Profile):
+    """``liggghts`` serially, or under ``mpirun -np N``; output unbuffered (an MPI abort swallows buffered text)."""
+
+    def __init__(self, np_ranks: int = 1, timeout_s: float = 3600.0):
+        prefix, env = [], {}
+        self.np = np_ranks
+        if np_ranks > 1:
+            prefix = ["mpirun", "-np", str(np_ranks)]
+            if hasattr(os, "geteuid") and os.geteuid() == 0:
+                prefix.insert(1, "--allow-run-as-root")
+            if np_ranks > (os.cpu_count() or 1):
+                prefix.insert(1, "--oversubscribe")
+            env = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
+                   "OMPI_MCA_btl_vader_single_copy_mechanism": "none"}
+        if shutil.which("stdbuf"):
+            prefix += ["stdbuf", "-o0", "-e0"]
+        super().__init__("liggghts", "install it with `apt-get install liggghts`", prefix=prefix, env=env,
+                         timeout_s=timeout_s)
+
+    def which(self) -> str:
+        path = super().which()
+        if self.np > 1 and shutil.which("mpirun") is None:
+            raise EngineMissingError("executable 'mpirun' not found on PATH (needed for np > 1): install it with "
+                                     "`apt-get install openmpi-bin`")
+        return path
+
+    def version(self, args=("-log", "none", "-h")) -> str:
+        text = Profile.version(self, args)          # -log none: no log.liggghts in the caller's directory
+        return text if text.startswith(VERSION_PREFIX) else f"unknown ({text[:80]})"
+
+
+# ----------------------------------------------------------------------------- adapter
+class LiggghtsAdapter(ExternalAdapter):
+    name = "liggghts"
+    supported_effects = frozenset({"gravity", "normal_spring", "tangential_spring", "dashpots", "coulomb",
+                                   "rolling_resistance"})
+    unsupported_stage_options = {
+        "walls.servo.target_scale": "LIGGGHTS' servo gain is relative to its target (v = vel_max kp (F_t - |F|)/F_t), "
+                                    "so a target that changes during the run cannot keep the gain G of C11"}
+
+    def check(self, case) -> None:
+        if case.branches and self.prepare_with_reference:
+            # the main stages are the reference's (ExternalAdapter.run); LIGGGHTS runs each branch
+            from reference_dem.case import branch_case, state_of_case
+            for b in case.branches:
+                self.check(branch_case(case, b, state_of_case(case)))
+            return
+        # the effects' own declarations for LIGGGHTS (reference_dem/effects/*.py, SPEC.engines["liggghts"]), all at once
+        effects.check_engine(case, self.name)
+        super().check(case)
+        for w in case.walls:
+            mesh_axis(w)
+
+    def stage_refusals(self, case) -> list[tuple[str, str]]:
+        """Wall motions LIGGGHTS' meshes cannot follow, every one of them (ExternalAdapter.check names all)."""
+        out = []
+        vlim = case.skin / (2.0 * case.dt)
+        for w in case.walls:
+            servo = [st.walls[w.name] for st in case.stages if st.walls[w.name].kind == "servo"]
+            if servo:
+                vmaxes = {m.v_max for m in servo}
+                if len(vmaxes) > 1:
+                    out.append((f"wall '{w.name}' servo v_max {sorted(vmaxes)}",
+                                "LIGGGHTS reads a servo's vel_max only at set-up: all servo stages of a wall need the "
+                                "same v_max"))
+                for st in case.stages:
+                    m = st.walls[w.name]
+                    if m.kind == "velocity" and math.hypot(*m.velocity) > servo[0].v_max:
+                        out.append((f"wall '{w.name}' velocity {list(m.velocity)} in stage '{st.name}'",
+                                    f"a servo wall moves at most at its servo v_max {servo[0].v_max:g} m/s in "
+                                    "LIGGGHTS"))
+        for st in case.stages:
+            for w in case.walls:
+                m = st.walls[w.name]
+                if m.kind == "velocity":
+                    vx, vy = m.velocity
+                    along = vx * w.normal[0] + vy * w.normal[1]
+                    if abs(vx * w.normal[1] - vy * w.normal[0]) > 1e-12 * max(abs(along), 1e-300):
+                        out.append((f"wall '{w.name}' velocity {[vx, vy]}", "a mesh wall may only move along its "
+                                    "normal (its strips span the fixed box and would leave it)"))
+                    speed = abs(along)
+                elif m.kind == "servo":
+                    speed = m.v_max
+                else:
+                    speed = 0.0
+                if speed >= vlim:
+                    out.append((f"wall '{w.name}' speed {speed:g} m/s in stage '{st.name}'",
+                                f"LIGGGHTS needs wall speeds below skin/(2 dt) = {vlim:g} m/s (raise neighbours.skin)"))
+        return out
+
+    def profile(self, np: int | str = 1, timeout_s: float = 3600.0, **_) -> Profile:
+        try:
+            n = int(np)
+        except (TypeError, ValueError):
+            raise CaseError("--engine-opt np", np, "a whole number of MPI ranks >= 1") from None
+        if n < 1 or float(np) != n:
+            raise CaseError("--engine-opt np", np, "a whole number of MPI ranks >= 1")
+        return LiggghtsProfile(n, timeout_s=float(timeout_s))
+
+    # -------------------------------------------------------------- template
+    def write_input(self, case, engine_dir: Path, **_) -> list[str]:
+        for name, text in deck(case).items():
+            (engine_dir / name).write_text(text)
+        return ["-echo", "screen", "-in", "in.deck", "-log", "log.liggghts"]
+
+    # -------------------------------------------------------------- reader
+    def read_output(self, case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
+        return read_liggghts(case, engine_dir, out_dir, meta)
+

@@ -1,0 +1,221 @@
+"""LIGGGHTS reader: its own output (rows printed at the chunk ends, ``write_dump`` snapshots) into the
+common format (see the package's docstring for how the contact forces are rebuilt)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from reference_dem.errors import ResultError
+
+from reference_dem.stages import stage_reports
+
+from .deck import contact_params, wall_kinds
+
+SLIP_TOL = 1e-12             # |kt shear| >= cap (1 - SLIP_TOL): the contact slid in its last step
+VERSION_PREFIX = "LIGGGHTS (Version"
+
+
+def _blocks(path: Path):
+    """Frames of a LAMMPS text dump (custom or local): yields (step, column names, 2D float array)."""
+    with open(path) as fh:
+        lines = fh.read().split("\n")
+    i, n = 0, len(lines)
+    while i < n:
+        if not lines[i].startswith("ITEM: TIMESTEP"):
+            i += 1
+            continue
+        step = int(lines[i + 1])
+        count = int(lines[i + 3])
+        j = i + 4
+        while not lines[j].startswith("ITEM: ATOMS") and not lines[j].startswith("ITEM: ENTRIES"):
+            j += 1
+        cols = lines[j].split()[2:]
+        rows = lines[j + 1:j + 1 + count]
+        arr = np.array([r.split() for r in rows], dtype=float).reshape(count, len(cols))
+        yield step, cols, arr
+        i = j + 1 + count
+
+
+def _contact_force(P, delta, vn, vt, shear_t, shear_mag, mu, tangential):
+    """The force on j as LIGGGHTS applied it: fn along n, ft along t (arrays)."""
+    fn = P["kn"] * delta + P["cn"] * vn
+    if P["clip"]:
+        fn = np.maximum(fn, 0.0)
+    if not tangential:
+        return fn, np.zeros_like(fn)
+    ft_el = P["kt"] * shear_t
+    cap = mu * np.abs(fn)
+    slid = P["kt"] * shear_mag >= cap * (1.0 - SLIP_TOL)
+    ft = np.where(slid, ft_el, ft_el + P["ct"] * vt)
+    return fn, ft
+
+
+def read_liggghts(case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
+    """Convert LIGGGHTS' native output into the common result format (reference_dem.results)."""
+    import pandas as pd
+    from reference_dem.results import RunWriter
+    d = Path(engine_dir)
+    if not (d / "lig_done.txt").exists():
+        raise ResultError(f"{d}: LIGGGHTS ended without finishing its stages (no lig_done.txt)")
+    try:
+        stages = pd.read_csv(d / "lig_stages.csv")
+    except (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
+        raise ResultError(f"{d}: unreadable LIGGGHTS output: {e}") from None
+    # meta.stages; a stage that timed out with on_timeout = 'fail' fails the run here (EngineFailedError)
+    reports = stage_reports(case, [(int(r.step), int(r.reason) == 1) for r in stages.itertuples()])
+    try:
+        ser = pd.read_csv(d / "lig_series.csv")
+        snaps = pd.read_csv(d / "lig_snapshots.csv")
+        pblocks = list(_blocks(d / "lig_particles.dump"))
+        cblocks = list(_blocks(d / "lig_pairs.dump"))
+        wblocks = list(_blocks(d / "lig_wallc.dump")) if case.walls else [None] * len(pblocks)
+    except (OSError, ValueError, IndexError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
+        raise ResultError(f"{d}: unreadable LIGGGHTS output: {e}") from None
+    if not (len(snaps) == len(pblocks) == len(cblocks) == len(wblocks)) or len(stages) != len(case.stages):
+        raise ResultError(f"{d}: LIGGGHTS output is inconsistent: {len(snaps)} snapshots listed, "
+                          f"{len(pblocks)}/{len(cblocks)} dumped, {len(stages)} of {len(case.stages)} stages")
+    nw = len(case.walls)
+    dt = case.dt
+    names = [w.name for w in case.walls]
+    stage_names = [st.name for st in case.stages]
+    ends = stages.step.to_numpy()
+    P = contact_params(case)
+    kinds = wall_kinds(case)
+    case_text = (Path(out_dir) / "case.toml").read_text()
+    meta = dict(meta)
+    version = _log_version(d / "log.liggghts")
+    if version:
+        meta.setdefault("engine", {})["version"] = version
+    writer = RunWriter(out_dir, {k: v for k, v in meta.items() if k != "status"}, case_text, names)
+    nan = float("nan")
+
+    def stage_of(step: int) -> int:
+        return int(min(np.searchsorted(ends, step, side="left"), len(ends) - 1))
+
+    for _, r in ser.iterrows():
+        step = int(r.step)
+        row = [step, step * dt, stage_names[stage_of(step)]]
+        for k in range(nw):
+            row += [float(r[f"w{k}_x"]), float(r[f"w{k}_y"]), float(r[f"w{k}_fx"]), float(r[f"w{k}_fy"])]
+        writer.series(row + [int(round(r.n_contacts)), float(r.e_kin_trans), float(r.e_kin_rot), nan, nan]
+                      + [nan] * 6)
+    for s in range(len(snaps)):
+        srow = snaps.iloc[s]
+        step, ks, code = int(srow.step), int(srow.stage), int(srow.code)
+        label = ("initial", "periodic", f"end of {stage_names[ks]}")[code]
+        pstep, pcols, parr = pblocks[s]
+        if pstep - 1 != step:       # LIGGGHTS' step 1 is the case's step 0
+            raise ResultError(f"{d}: snapshot {s} is step {step} but the particle dump has step {pstep}")
+        pt = {c: parr[:, i] for i, c in enumerate(pcols)}
+        order = np.argsort(pt["id"])
+        pt = {c: v[order] for c, v in pt.items()}
+        ids = pt["id"].astype(int)
+        n = len(ids)
+        idx = np.full(int(ids.max()) + 1 if n else 1, -1)
+        idx[ids] = np.arange(n)
+        m, r = pt["mass"], pt["radius"]
+        inertia = 0.5 * m * r * r
+        # the step's force saw v(n-1/2) = v(n) - dt f(n) / 2m (f with gravity) and omega likewise
+        vh = np.column_stack([pt["vx"] - 0.5 * dt * pt["fx"] / m, pt["vy"] - 0.5 * dt * pt["fy"] / m])
+        wh = pt["omegaz"] - 0.5 * dt * pt["tqz"] / inertia
+        x = np.column_stack([pt["x"], pt["y"]])
+        particles = {"id": ids - 1, "x": pt["x"], "y": pt["y"], "r": r, "vx": pt["vx"], "vy": pt["vy"],
+                     "omega": pt["omegaz"], "theta": np.full(n, nan)}    # no rotation angle in LIGGGHTS
+        # ---- disc-disc contacts: c_pp = tag_i tag_j periodic shear(3) delta
+        _, _, carr = cblocks[s]
+        cons = {"i": [], "j": [], "nx": [], "ny": [], "fn": [], "ft": [], "overlap": []}
+        if len(carr):
+            carr = carr[carr[:, 6] > 0.0]
+            ti, tj = carr[:, 0].astype(int), carr[:, 1].astype(int)
+            swap = ti > tj
+            a = idx[np.where(swap, tj, ti)]
+            b = idx[np.where(swap, ti, tj)]
+            # LIGGGHTS' shear belongs to the pair as (i, j) = (tag_i, tag_j): force on j is +kt shear
+            sgn = np.where(swap, -1.0, 1.0)
+            key = a * (n + 1) + b
+            _, first = np.unique(key, return_index=True)       # MPI: a pair may be listed by two ranks
+            sel = np.sort(first)
+            a, b, sgn, carr = a[sel], b[sel], sgn[sel], carr[sel]
+            dvec = x[b] - x[a]
+            dist = np.hypot(dvec[:, 0], dvec[:, 1])
+            nx, ny = dvec[:, 0] / dist, dvec[:, 1] / dist
+            delta = carr[:, 6]
+            vr = vh[a] - vh[b]
+            vn = vr[:, 0] * nx + vr[:, 1] * ny
+            shear = carr[:, 3:5] * sgn[:, None]
+            shear_t = -shear[:, 0] * ny + shear[:, 1] * nx
+            shear_mag = np.sqrt(carr[:, 3] ** 2 + carr[:, 4] ** 2 + carr[:, 5] ** 2)
+            vt = -vr[:, 0] * ny + vr[:, 1] * nx
+            if P["rot"]:
+                vt = vt + wh[a] * (r[a] - 0.5 * delta) + wh[b] * (r[b] - 0.5 * delta)
+            fn, ft = _contact_force(P, delta, vn, vt, shear_t, shear_mag, P["mu"], P["rot"])
+            cons = {"i": a, "j": b, "nx": nx, "ny": ny, "fn": fn, "ft": ft, "overlap": delta}
+        # ---- disc-wall contacts: c_pw = mesh tri tag shear(3) delta
+        if nw and len(wblocks[s][2]):
+            warr = wblocks[s][2]
+            warr = warr[warr[:, 6] > 0.0]
+            mesh = warr[:, 0].astype(int)
+            disc = idx[warr[:, 2].astype(int)]
+            order = np.lexsort((-warr[:, 6], mesh, disc))     # one row per disc and wall (the deepest)
+            warr, mesh, disc = warr[order], mesh[order], disc[order]
+            keep = np.ones(len(warr), bool)
+            keep[1:] = (mesh[1:] != mesh[:-1]) | (disc[1:] != disc[:-1])
+            warr, mesh, disc = warr[keep], mesh[keep], disc[keep]
+            normals = np.array([w.normal for w in case.walls])
+            nx, ny = -normals[mesh, 0], -normals[mesh, 1]
+            vwall = _wall_velocities(case, kinds, srow, ks, code, dt)
+            delta = warr[:, 6]
+            vr = vh[disc] - vwall[mesh]
+            vn = vr[:, 0] * nx + vr[:, 1] * ny
+            vt = -vr[:, 0] * ny + vr[:, 1] * nx
+            if P["wall_tang"]:
+                vt = vt + wh[disc] * (r[disc] - 0.5 * delta)
+            # the wall is body j: the force on it is +kt shear (LIGGGHTS' shear is the particle's)
+            shear_t = -warr[:, 3] * ny + warr[:, 4] * nx
+            shear_mag = np.sqrt(warr[:, 3] ** 2 + warr[:, 4] ** 2 + warr[:, 5] ** 2)
+            fn, ft = _contact_force(P, delta, vn, vt, shear_t, shear_mag, P["mu_w"], P["wall_tang"])
+            order = np.lexsort((mesh, disc))
+            for key, val in (("i", disc), ("j", -(mesh + 1)), ("nx", nx), ("ny", ny), ("fn", fn), ("ft", ft),
+                             ("overlap", delta)):
+                cons[key] = np.concatenate([np.asarray(cons[key], dtype=float), val[order]])
+        cons = {k: np.asarray(v) for k, v in cons.items()}
+        cons["i"] = cons["i"].astype(int)
+        cons["j"] = cons["j"].astype(int)
+        writer.snapshot(step, step * dt, stage_names[ks], label, particles, cons)
+    run = meta.get("engine_run", {})
+    steps = int(ser.step.iloc[-1])
+    wall = run.get("wall_time_s", nan)
+    writer.finish("complete", steps=steps, t_end=steps * dt, wall_time_s=wall,
+                  step_time_us=1e6 * wall / max(steps, 1), stages=reports,
+                  energy={"balance_error_J": nan, "balance_error_rel": nan,
+                          "note": "LIGGGHTS' run reports kinetic energies only"})
+    return writer.meta
+
+
+def _wall_velocities(case, kinds, srow, ks: int, code: int, dt: float) -> np.ndarray:
+    """Velocity of each wall in the step that ended at this snapshot (what its contacts' dashpots saw)."""
+    st = case.stages[ks]
+    v = np.zeros((len(case.walls), 2))
+    for k, w in enumerate(case.walls):
+        m = st.walls[w.name]
+        if kinds[k] == "servo":
+            # the window holds the points of steps n-1 and n: v = (p(n) - p(n-1)) / dt
+            v[k] = [2.0 * (srow[f"w{k}_x"] - srow[f"w{k}_ax"]) / dt, 2.0 * (srow[f"w{k}_y"] - srow[f"w{k}_ay"]) / dt]
+        elif code == 0:           # the first step (to t = 0) ran with the wall's own motion, as the reference's F(0)
+            v[k] = w.motion.velocity if w.motion.kind == "velocity" else (0.0, 0.0)
+        elif m.kind == "velocity":
+            v[k] = m.velocity
+    return v
+
+
+def _log_version(path: Path) -> str | None:
+    try:
+        with open(path, errors="replace") as fh:
+            for line in fh:
+                if line.startswith(VERSION_PREFIX):
+                    return line.strip()
+    except OSError:
+        return None
+    return None
+

@@ -1,0 +1,163 @@
+"""Running one hard case on one engine: the ``Context`` a check is given.
+
+``Context.load(overrides)`` loads the case (quick mode caps an external engine's fixed-duration
+stages); ``Context.attempt(case)`` applies the harness's time-step guard and the adapter's check,
+runs the engine and reads the result back, and never raises for what an engine does: refused,
+missing, failed and crashed runs come back as an ``Attempt``. In-process reference runs are under a
+memory cap (``memory_cap``) so that a runaway allocation fails fast instead of swapping.
+"""
+from __future__ import annotations
+
+import contextlib
+import math
+import sys
+import time
+import traceback
+from pathlib import Path
+from typing import Callable
+
+from reference_dem.errors import (CaseError, CrossdemError, EngineFailedError, EngineMissingError, ResultError,
+                                  TimeStepError, UnsupportedEffectError)
+from reference_dem.fileio import read_json
+from reference_dem.progress import Progress
+
+from .verdict import Attempt
+
+# In-process reference runs get this much address space beyond what the process already uses, so
+# that a runaway allocation (a blown-up packing's cell grid, case 11) fails fast instead of swapping.
+MEMORY_CAP_BYTES = 4 << 30
+
+
+@contextlib.contextmanager
+def memory_cap(extra_bytes: int = MEMORY_CAP_BYTES):
+    """Cap the address space at (current size + extra) while an engine runs in-process (Linux)."""
+    try:
+        import resource
+        with open("/proc/self/statm") as f:
+            vm = int(f.read().split()[0]) * resource.getpagesize()
+        old = resource.getrlimit(resource.RLIMIT_AS)
+        new = vm + extra_bytes
+        if old[0] != resource.RLIM_INFINITY and old[0] < new:
+            new = old[0]
+        resource.setrlimit(resource.RLIMIT_AS, (new, old[1]))
+    except (ImportError, OSError, ValueError):
+        yield
+        return
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, old)
+
+
+class StepProgress(Progress):
+    """Progress of an in-process run, written at most once a second; ``hooks`` are called with the
+    Simulation after each chunk (a check uses one to inject a NaN into a running case)."""
+
+    def __init__(self, label: str, stream, every: float = 1.0, quiet: bool = False):
+        self.label, self.stream, self.every, self.quiet = label, stream, every, quiet
+        self.last = time.perf_counter()
+        self.hooks: list[Callable] = []
+
+    def step(self, sim, stage, done, total):
+        for h in self.hooks:
+            h(sim)
+        now = time.perf_counter()
+        if self.quiet or now - self.last < self.every:
+            return
+        self.last = now
+        pct = 100.0 * done / max(total, 1)
+        self.stream.write(f"    {self.label} [{stage.name}] step {done}/{total} ({pct:.0f} %)\n")
+        self.stream.flush()
+
+    def __call__(self, sim, stage, done, total):
+        """Stage loops that still call their listener directly, not its ``step``: the same."""
+        self.step(sim, stage, done, total)
+
+
+class Context:
+    """What a check needs: the case file, the engine, a place for its runs."""
+
+    def __init__(self, case_path: Path, engine: str, adapter, out_dir: Path, stream=None, quiet: bool = True,
+                 max_stage_steps: int | None = None):
+        self.case_path, self.engine, self.adapter = Path(case_path), engine, adapter
+        self.out_dir = Path(out_dir)
+        self.stream = stream or sys.stderr
+        self.quiet = quiet
+        # quick mode (external engines only): fixed-duration stages (no 'until') capped at this many steps
+        self.max_stage_steps = None if engine == "reference" else max_stage_steps
+        self.capped: dict[str, int] = {}
+
+    @property
+    def is_reference(self) -> bool:
+        return self.engine == "reference"
+
+    def load(self, overrides=()):
+        from reference_dem.case import load_case
+        case = load_case(self.case_path, list(overrides))
+        if not self.max_stage_steps:
+            return case
+        extra = []
+        for st in case.stages:
+            n = int(math.ceil(st.duration / case.dt - 1e-9))
+            if not st.until and n > self.max_stage_steps:
+                extra.append(f"stages.{st.name}.duration={self.max_stage_steps * case.dt!r}")
+                self.capped[st.name] = self.max_stage_steps
+        return load_case(self.case_path, list(overrides) + extra) if extra else case
+
+    def attempt(self, case, sub: str = "run", force: bool = False, hooks=()) -> Attempt:
+        """Guard, adapter check, run; never raises for what an engine does."""
+        from reference_dem.case import dump_toml
+        from reference_dem.results import load_run
+        from reference_dem.timestep import check_time_step
+        run_dir = self.out_dir / sub
+        t0 = time.perf_counter()
+        try:
+            self.adapter.check(case)
+            check_time_step(case, force)
+        except (UnsupportedEffectError, TimeStepError, CaseError) as e:
+            return Attempt("refused", str(e), e, wall_s=time.perf_counter() - t0,
+                           written=run_dir.exists())
+        profile = getattr(self.adapter, "profile", None)
+        if profile is not None:
+            try:
+                profile().which()
+            except EngineMissingError as e:
+                return Attempt("missing", str(e), e)
+        progress = StepProgress(f"{case.name} on {self.engine}", self.stream, quiet=self.quiet)
+        progress.hooks.extend(hooks)
+        status, msg, err = "complete", "", None
+        cap = memory_cap() if self.is_reference else contextlib.nullcontext()
+        try:
+            with cap:
+                self.adapter.run(case, run_dir, force_dt=force, progress=progress,
+                                 command=["crossdem", "stability", str(self.case_path)],
+                                 case_text=dump_toml(case.raw))
+        except (EngineFailedError, ResultError) as e:
+            status, msg, err = "failed", str(e), e
+        except CrossdemError as e:
+            status, msg, err = "failed", str(e), e
+        except (MemoryError, Exception) as e:       # an engine crash: recorded, never raised
+            status, msg, err = "crashed", f"{type(e).__name__}: {e}", e
+            msg += " | " + " / ".join(traceback.format_exception(e)[-3:-1]).replace("\n", " ")[:400]
+            _release(e)
+        att = Attempt(status, msg, err, run_dir, wall_s=time.perf_counter() - t0, written=run_dir.exists())
+        meta_path = run_dir / "meta.json"
+        if meta_path.exists():
+            att.meta = read_json(meta_path)
+        if status == "complete":
+            try:
+                att.run = load_run(run_dir)
+            except ResultError as e:
+                att.status, att.message, att.error = "failed", f"result refused: {e}", e
+        return att
+
+
+def _release(e: BaseException) -> None:
+    """Drop the frames of a crashed engine run (they hold its open result files: run_case closes them only
+    on EngineFailedError) and let them be finalised here, their ResourceWarnings silenced."""
+    import gc
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ResourceWarning)
+        e.__traceback__ = None                 # the frames go here (reference counting) ...
+        gc.collect()                           # ... or here (cycles)
