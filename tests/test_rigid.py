@@ -1,4 +1,4 @@
-"""The pymunk adapter (adapters/rigid.py): the rigid-contact limit as a third, independent engine.
+"""The pymunk adapter (adapters/rigid/): the rigid-contact limit as a third, independent engine.
 
 Sanity of the engine on contact-level cases (run with scope='any', the Python API's way past the
 refusal of cases without a specimen): leapfrog-exact free flight, momentum and restitution of a

@@ -69,10 +69,6 @@ class StepProgress(Progress):
         self.stream.write(f"    {self.label} [{stage.name}] step {done}/{total} ({pct:.0f} %)\n")
         self.stream.flush()
 
-    def __call__(self, sim, stage, done, total):
-        """Stage loops that still call their listener directly, not its ``step``: the same."""
-        self.step(sim, stage, done, total)
-
 
 class Context:
     """What a check needs: the case file, the engine, a place for its runs."""
