@@ -5,13 +5,17 @@ contract.
 A run directory of an external engine holds the common result files plus ``engine/`` with the
 generated input, the engine's raw output, ``stdout.txt`` and ``stderr.txt``. ``meta.json`` is
 'running' while the engine runs and becomes 'complete' only after the reader succeeded; any
-failure marks it 'failed' with the command, exit code and stderr tail.
+failure marks it 'failed' with the command, exit code and stderr tail (an interrupt: 'interrupted').
+The engine runs in its own process group, killed whole on time-out or interrupt; its stdout is read as
+it runs, and the progress lines of the generated input (``PROGRESS_TAG``) feed the run's progress.
 """
 from __future__ import annotations
 
 import json
 import os
+import select
 import shutil
+import signal
 import subprocess
 import time
 from dataclasses import dataclass, field
@@ -31,6 +35,7 @@ class Profile:
     prefix: list[str] = field(default_factory=list)
     env: dict = field(default_factory=dict)
     timeout_s: float = 3600.0
+    version_timeout_s: float = 60.0     # the version query's time limit (it never hangs a caller)
 
     def which(self) -> str:
         path = shutil.which(self.executable)
@@ -41,24 +46,28 @@ class Profile:
     def version(self, args=("--version",)) -> str:
         exe = self.which()
         try:
-            p = subprocess.run([exe, *args], capture_output=True, text=True, timeout=60,
+            p = subprocess.run([exe, *args], capture_output=True, text=True, timeout=self.version_timeout_s,
                                stdin=subprocess.DEVNULL, env={**os.environ, **self.env})
         except subprocess.TimeoutExpired:
             return "unknown (version query timed out)"
         text = (p.stdout + p.stderr).strip().splitlines()
         return text[0].strip() if text else "unknown"
 
-    def run(self, args: list[str], cwd: Path) -> dict:
-        """Run in ``cwd``; stdout/stderr to files there. Raises EngineFailedError on exit != 0 or time-out."""
+    def run(self, args: list[str], cwd: Path, on_line=None) -> dict:
+        """Run in ``cwd``; stdout/stderr to files there, stdout read as it comes (``on_line(text)`` for each of
+        its lines). The engine runs in its own process group (session): on time-out, on KeyboardInterrupt or
+        any other exception here, and once the engine itself has exited, the whole group is killed, so no
+        engine process (MPI ranks, a launcher's children) outlives the harness. Raises EngineFailedError on
+        exit != 0 or time-out."""
         cmd = [*self.prefix, self.which(), *args]
         t0 = time.perf_counter()
-        with open(cwd / "stdout.txt", "w") as out, open(cwd / "stderr.txt", "w") as err:
+        with open(cwd / "stdout.txt", "wb") as out, open(cwd / "stderr.txt", "w") as err:
+            proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL,
+                                    env={**os.environ, **self.env}, start_new_session=True)
             try:
-                p = subprocess.run(cmd, cwd=cwd, stdout=out, stderr=err, stdin=subprocess.DEVNULL,
-                                   timeout=self.timeout_s, env={**os.environ, **self.env})
-                code = p.returncode
-            except subprocess.TimeoutExpired:
-                code = None
+                code = _pump(proc, out, on_line, t0 + self.timeout_s)
+            finally:
+                kill_group(proc)
         wall = time.perf_counter() - t0
         info = {"command": cmd, "cwd": str(cwd), "exit_code": code, "wall_time_s": wall}
         if code != 0:
@@ -68,18 +77,134 @@ class Profile:
         return info
 
 
+def _pump(proc: subprocess.Popen, out, on_line, deadline: float) -> int | None:
+    """Copy the engine's stdout to ``out`` byte for byte as it comes, give each complete line to ``on_line``
+    (a listener that raises is dropped, the run goes on); returns the exit code, None past ``deadline``."""
+    fd = proc.stdout.fileno()
+    pending = b""
+    try:
+        while True:
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                return None
+            ready, _, _ = select.select([fd], [], [], min(left, 1.0))
+            if not ready:
+                if proc.poll() is not None:         # exited, but something of its group holds stdout open
+                    kill_group(proc)
+                continue
+            data = os.read(fd, 1 << 16)
+            if not data:                            # end of stdout: the engine (and its group) closed it
+                break
+            out.write(data)
+            out.flush()                             # stdout.txt as current as the engine's own output
+            if on_line is not None:
+                *lines, pending = (pending + data).split(b"\n")
+                pending = pending[-(1 << 16):]      # (a line that never ends is not a progress line)
+                for ln in lines:
+                    try:
+                        on_line(ln.decode(errors="replace"))
+                    except Exception:               # noqa: BLE001  (a broken display never stops a run)
+                        on_line = None
+                        break
+        try:
+            return proc.wait(timeout=max(deadline - time.perf_counter(), 0.0))
+        except subprocess.TimeoutExpired:
+            return None
+    finally:
+        proc.stdout.close()
+
+
+def kill_group(proc: subprocess.Popen) -> None:
+    """SIGKILL the process group of ``proc`` (started with ``start_new_session``) and reap ``proc``."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:           # pragma: no cover  (SIGKILL cannot be ignored)
+        pass
+
+
 def fmt(x: float) -> str:
     """A float in generated input: repr, so that it reads back bit for bit."""
     return repr(float(x))
 
 
-def wall_axis(wall, engine: str, why: str) -> tuple[int, int]:
-    """(axis, sense) of an axis-aligned wall; any other wall is refused for ``engine`` with ``why``."""
+def axis_of(wall) -> tuple[int, int] | None:
+    """(axis, sense) of an axis-aligned wall, None for any other."""
     nx, ny = wall.normal
     for axis, comp in ((0, nx), (1, ny)):
         if abs(abs(comp) - 1.0) < 1e-12:
             return axis, (1 if comp > 0 else -1)
-    raise UnsupportedEffectError(engine, f"wall '{wall.name}'", f"{why}; normal {list(wall.normal)} is not")
+    return None
+
+
+def off_axis(walls, why: str) -> list[tuple[str, str]]:
+    """(what, why) for every wall that is not axis-aligned, in the words of ``wall_axis``."""
+    return [(f"wall '{w.name}'", f"{why}; normal {list(w.normal)} is not") for w in walls if axis_of(w) is None]
+
+
+def wall_axis(wall, engine: str, why: str) -> tuple[int, int]:
+    """(axis, sense) of an axis-aligned wall; any other wall is refused for ``engine`` with ``why``."""
+    found = axis_of(wall)
+    if found is None:
+        raise UnsupportedEffectError(engine, *off_axis([wall], why)[0])
+    return found
+
+
+# The generated inputs print "crossdem-progress K DONE TOTAL STEP" while stage K runs (DONE of at most TOTAL
+# steps, at run step STEP) and "crossdem-progress K DONE TOTAL STEP MET" at its end (MET 1: criteria met).
+PROGRESS_TAG = "crossdem-progress"
+
+
+def progress_fields(line: str) -> tuple[int, int, int, int, bool | None] | None:
+    """(stage index, done, total, step, met) of a progress line (met None while the stage runs); None for
+    any other line (the echo of the command that prints it included)."""
+    parts = line.split()
+    if len(parts) not in (5, 6) or parts[0] != PROGRESS_TAG:
+        return None
+    try:
+        nums = [int(float(x)) for x in parts[1:]]
+    except ValueError:
+        return None
+    return nums[0], nums[1], nums[2], nums[3], (None if len(nums) == 4 else bool(nums[4]))
+
+
+class EngineClock:
+    """What a progress listener reads of an external engine's run: its simulated time (the kinetic energy is
+    not streamed: NaN)."""
+
+    def __init__(self, t: float):
+        self.t = t
+
+    def kinetic_energy(self) -> float:
+        return float("nan")
+
+
+class ProgressRelay:
+    """An engine's progress lines as ``reference_dem.progress.Progress`` calls: ``step`` for each line,
+    at a stage's end the reference's warning (duration reached, criteria not met, on_timeout = warn) and
+    ``stage_done`` with the reference's reason (none for on_timeout = fail: the reader fails the run)."""
+
+    def __init__(self, case, progress):
+        from reference_dem.stages import plan_stages
+        self.plans, self.dt, self.progress = plan_stages(case), case.dt, progress
+
+    def __call__(self, line: str) -> None:
+        f = progress_fields(line)
+        if f is None or not 0 <= f[0] < len(self.plans):
+            return
+        k, done, total, step, met = f
+        plan, sim = self.plans[k], EngineClock(step * self.dt)
+        self.progress.step(sim, plan.stage, done, total)
+        if met is None:
+            return
+        if not met and plan.checks:
+            if plan.fails_on_timeout:
+                return
+            self.progress.warn(plan.timeout_message())
+        self.progress.stage_done(sim, plan.stage, plan.met_reason() if met else plan.timeout_reason())
 
 
 def tail(path: Path, lines: int = 20) -> str:
@@ -96,16 +221,36 @@ class ExternalAdapter(Adapter):
     prepare_with_reference = True      # branches start from the state the reference prepared
     # stage options (reference_dem.stages.STAGE_OPTIONS) the engine cannot honour -> why; check() refuses them
     unsupported_stage_options: dict[str, str] = {}
+    engine_options = {"protocol": "'reference' (default: the preparation stages of a case with branches run on "
+                                  "the reference) or 'engine' (they run on this engine too)",
+                      "timeout_s": "the engine's time limit in s (default 3600)"}
 
     def stage_refusals(self, case) -> list[tuple[str, str]]:
         """The engine's own refusals of stage settings (values an option takes): (what, why) pairs."""
         return []
 
+    def wall_refusals(self, case) -> list[tuple[str, str]]:
+        """The engine's own refusals of walls (e.g. their orientation): (what, why) pairs."""
+        return []
+
+    def own_refusals(self, case) -> list[tuple[str, str]]:
+        """What the adapter refuses beyond the effects' declarations: effects outside ``supported_effects``, the
+        stage options it cannot honour (``unsupported_stage_options``, ``stage_refusals``), its walls."""
+        from reference_dem.stages import stage_option_refusals
+        return (super().refusals(case)
+                + stage_option_refusals(self.name, case, self.unsupported_stage_options, self.stage_refusals(case))
+                + self.wall_refusals(case))
+
+    def refusals(self, case) -> list[tuple[str, str]]:
+        """Every (what, why) for which the engine cannot run the case: the effects' declarations for this engine
+        (reference_dem/effects/*.py, SPEC.engines), then the adapter's own; empty: it accepts the case."""
+        from reference_dem import effects
+        return effects.refusals(case, self.name) + self.own_refusals(case)
+
     def check(self, case) -> None:
-        """Effects (Adapter.check), then every stage option the engine cannot honour, all named at once."""
-        from reference_dem.stages import check_stage_options
-        super().check(case)
-        check_stage_options(self.name, case, self.unsupported_stage_options, self.stage_refusals(case))
+        """Every reason of ``refusals`` in one UnsupportedEffectError, before anything is written."""
+        from reference_dem import effects
+        effects.check_engine(case, self.name, self.own_refusals(case))
 
     def profile(self, **options) -> Profile:
         raise NotImplementedError
@@ -117,7 +262,9 @@ class ExternalAdapter(Adapter):
         raise NotImplementedError
 
     # -------------------------------------------------------------- one run
-    def run_one(self, case, out_dir, command=None, case_text=None, **options) -> dict:
+    def run_one(self, case, out_dir, command=None, case_text=None, progress=None, **options) -> dict:
+        """One run of the engine (no branches); ``progress`` (a reference_dem.progress.Progress) is fed from
+        the engine's own progress lines as it runs."""
         from reference_dem.case import dump_toml
         from reference_dem.timestep import critical_step
         self.check(case)
@@ -144,7 +291,7 @@ class ExternalAdapter(Adapter):
         try:
             args = self.write_input(case, engine_dir, **options)
             (out / "case.toml").write_text(case_text if case_text is not None else dump_toml(case.raw))
-            info = prof.run(args, engine_dir)
+            info = prof.run(args, engine_dir, None if progress is None else ProgressRelay(case, progress))
             meta["engine_run"] = info
             meta = self.read_output(case, engine_dir, out, meta)
             for st in case.stages:          # save_state: the state at the stage's end, from its snapshot
@@ -154,6 +301,10 @@ class ExternalAdapter(Adapter):
             meta.update(status="failed", error=str(e))
             _write_meta(out, meta)
             raise EngineFailedError(str(e)) from e
+        except KeyboardInterrupt:           # the engine's process group is gone (Profile.run)
+            meta.update(status="interrupted")
+            _write_meta(out, meta)
+            raise
         return meta
 
     # -------------------------------------------------------------- a case (with branches)
@@ -166,7 +317,7 @@ class ExternalAdapter(Adapter):
         self.check(case)
         out = Path(out_dir)
         if not case.branches:
-            return {case.name: self.run_one(case, out, command, case_text, **options)}
+            return {case.name: self.run_one(case, out, command, case_text, progress, **options)}
         metas = {}
         saved = [st for st in case.stages if st.save_state][-1]
         state_path = out / "initial_state.json"
@@ -176,7 +327,8 @@ class ExternalAdapter(Adapter):
         elif protocol == "engine":
             raw = {k: v for k, v in dict(case.raw).items() if k not in ("branches", "compare")}
             prep = case_from_dict(json.loads(json.dumps(raw, default=list)), source=case.source)
-            metas["prepare"] = self.run_one(prep, out / "prepare", command, dump_toml(prep.raw), **options)
+            metas["prepare"] = self.run_one(prep, out / "prepare", command, dump_toml(prep.raw), progress,
+                                            **options)
             state = state_from_run(out / "prepare", saved.name)
             tmp = out / "initial_state.json.tmp"
             tmp.write_text(json.dumps(state))
@@ -186,7 +338,7 @@ class ExternalAdapter(Adapter):
         state = read_state(state_path)
         for b in case.branches:
             bc = branch_case(case, b, state, state_path=state_path.resolve())
-            metas[b.name] = self.run_one(bc, out / b.name, command, dump_toml(bc.raw), **options)
+            metas[b.name] = self.run_one(bc, out / b.name, command, dump_toml(bc.raw), progress, **options)
         return metas
 
 

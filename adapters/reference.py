@@ -1,15 +1,31 @@
 """The embedded reference engine behind the adapter contract (no subprocess: it runs in-process)."""
 from __future__ import annotations
 
+from reference_dem import __version__
 from reference_dem.effects import EFFECTS
 from reference_dem.engine import run_protocol
 
 from .base import Adapter
 
 
+class ReferenceProfile:
+    """The reference runs in-process: always present; its version is reference_dem's (as in meta.json)."""
+    executable = "in-process"
+
+    def which(self) -> str:
+        return "in-process"
+
+    def version(self, *_) -> str:
+        return __version__
+
+
 class ReferenceAdapter(Adapter):
     name = "reference"
     supported_effects = frozenset(EFFECTS)
+    model = True                        # the model itself: every effect, stage option and value
+
+    def profile(self, **_) -> ReferenceProfile:
+        return ReferenceProfile()
 
     def run(self, case, out_dir, force_dt: bool = False, progress=None, command=None, case_text=None,
             **options) -> dict:

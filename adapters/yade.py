@@ -16,7 +16,7 @@ ARCHITECTURE.md and the engines notes):
 | walls | `utils.wall(point, axis, sense)`, axis-aligned, moved kinematically through `state.vel` |
 | servo (C11) | one PyRunner after the forces and before Newton: v = G (F_target - abs(F.n)) clipped, as ours |
 | initial velocities | half-step v(-dt/2) from the reference's F(0) (YADE's state.vel is v(n-1/2)) |
-| stages | `STAGES` from `reference_dem.stages.plan_stages` (steps, check_every, criteria, on_timeout), run by `control()`; `yade_stages.csv` logs each end; on_timeout = fail stops the run there and the reader fails it |
+| stages | `STAGES` from `reference_dem.stages.plan_stages` (steps, check_every, criteria, on_timeout), run by `control()`; `yade_stages.csv` logs each end; on_timeout = fail stops the run there and the reader fails it; a `crossdem-progress` line on stdout at each stage's start and end and at most once a second (adapters.external.ProgressRelay) |
 
 Refused before any file is written: cohesion, incremental normal spring, tension allowed,
 lever 'radius' with a tangential spring, frictional walls (YADE's wall lever R - overlap differs),
@@ -36,14 +36,17 @@ from reference_dem.errors import ResultError
 
 from reference_dem.stages import plan_stages, stage_reports
 
-from .external import fmt as _f, wall_axis, ExternalAdapter, Profile
+from .external import fmt as _f, off_axis, wall_axis, ExternalAdapter, Profile
 
 PRECISIONS = {"double": "yade", "longdouble": "yade-longdouble", "float128": "yade-float128",
               "mpfr150": "yade-mpfr150"}
 
 
+AXIS_ALIGNED = "YADE walls are axis-aligned"
+
+
 def _axis(wall) -> tuple[int, int]:
-    return wall_axis(wall, "yade", "YADE walls are axis-aligned")
+    return wall_axis(wall, "yade", AXIS_ALIGNED)
 
 
 class YadeAdapter(ExternalAdapter):
@@ -51,17 +54,21 @@ class YadeAdapter(ExternalAdapter):
     supported_effects = frozenset({"gravity", "normal_spring", "tangential_spring", "dashpots", "coulomb",
                                    "rolling_resistance"})
 
-    def check(self, case) -> None:
-        # the effects' own declarations for YADE (reference_dem/effects/*.py, SPEC.engines["yade"]), all at once
-        effects.check_engine(case, self.name)
-        super().check(case)
-        for w in case.walls:
-            _axis(w)
+    wall_geometry = "axis-aligned lines (YADE's infinite utils.wall)"
+    precisions = PRECISIONS
+    engine_options = {**ExternalAdapter.engine_options,
+                      "precision": "YADE's build: " + ", ".join(PRECISIONS) + " (default double)"}
+    # check() (ExternalAdapter): the effects' own declarations for YADE (reference_dem/effects/*.py,
+    # SPEC.engines["yade"]), the stage options, the walls, all at once
+
+    def wall_refusals(self, case) -> list[tuple[str, str]]:
+        return off_axis(case.walls, AXIS_ALIGNED)
 
     def profile(self, precision: str = "double", timeout_s: float = 3600.0, **_) -> Profile:
         if precision not in PRECISIONS:
             from reference_dem.errors import CaseError
-            raise CaseError("--engine-opt precision", precision, "one of " + ", ".join(PRECISIONS))
+            from reference_dem.tables import unknown
+            raise CaseError("--engine-opt precision", precision, unknown("precision", precision, PRECISIONS))
         return Profile(PRECISIONS[precision], "install it with `apt-get install yade`", timeout_s=timeout_s)
 
     # -------------------------------------------------------------- template
@@ -171,7 +178,8 @@ def script(case) -> str:
         L.append(f"         fail={plan.fails_on_timeout!r}, motions=[{', '.join(motions)}]),")
     L.append("]")
     axial = [names.index(x) for x in case.specimen["axial"]] if case.specimen else None
-    L += [f"AXIAL = {axial!r}", f"SERIES_EVERY = {plan.series_every}", f"SNAPSHOT_EVERY = {plan.snapshot_every}", ""]
+    L += [f"AXIAL = {axial!r}", f"SERIES_EVERY = {plan.series_every}", f"SNAPSHOT_EVERY = {plan.snapshot_every}",
+          f"SNAPSHOT_STEPS = frozenset({list(plan.snapshot_steps)!r})   # [output] snapshot_times as run steps", ""]
     has_servo = any(m.kind == "servo" for st in case.stages for m in st.walls.values())
     L.append(_CONTROL)
     L.append(_SERVO if has_servo else _NO_SERVO)
@@ -192,6 +200,7 @@ def script(case) -> str:
 
 _CONTROL = r'''
 import csv as _csv
+import time as _time
 OUT = {k: open('yade_%s.csv' % k, 'w', newline='') for k in ('series', 'snapshots', 'bodies', 'contacts', 'stages')}
 W = {k: _csv.writer(f) for k, f in OUT.items()}
 W['series'].writerow(['iter', 't', 'stage'] + ['w%d_%s' % (k, c) for k in range(NW) for c in ('x', 'y', 'fx', 'fy')]
@@ -202,8 +211,16 @@ W['bodies'].writerow(['snapshot', 'id', 'x', 'y', 'r', 'vx_half', 'vy_half', 'wz
 W['contacts'].writerow(['snapshot', 'id1', 'id2', 'nx', 'ny', 'pen', 'fnx', 'fny', 'fsx', 'fsy', 'visc_x', 'visc_y'])
 W['stages'].writerow(['stage', 'iter', 'met'])
 TOTAL_STEPS = sum(s['steps'] for s in STAGES)
-S = dict(stage=0, start=0, snap=0, done=False, h0=None)
+S = dict(stage=0, start=0, snap=0, done=False, h0=None, shown=0.0)
 R = lambda x: repr(float(x))
+
+
+def report_progress(done, it, met=None):
+    # for crossdem's progress display (adapters/external.py ProgressRelay): stage, steps done of at most
+    # the stage's, run step, and at the stage's end whether its criteria were met
+    S['shown'] = _time.time()
+    print('crossdem-progress %d %d %d %d%s' % (S['stage'], done, STAGES[S['stage']]['steps'], it,
+                                               '' if met is None else ' %d' % met), flush=True)
 
 
 def span(a, b):
@@ -291,6 +308,7 @@ def snapshot(it, label):
 def start_stage(k):
     S['stage'], S['start'] = k, O.iter
     S['h0'] = span(AXIAL[0], AXIAL[1]) if AXIAL else None
+    report_progress(0, O.iter)
 
 
 def criteria(st):
@@ -326,12 +344,13 @@ def control():
     if it > 0:
         if done > 0 and it % SERIES_EVERY == 0:
             series_row(it)
-        if SNAPSHOT_EVERY and done > 0 and it % SNAPSHOT_EVERY == 0:
+        if done > 0 and ((SNAPSHOT_EVERY and it % SNAPSHOT_EVERY == 0) or it in SNAPSHOT_STEPS):
             snapshot(it, 'periodic')
         met = bool(st['until']) and done > 0 and done % st['check_every'] == 0 and criteria(st)
         ended = met or done >= st['steps']
     if ended:
         W['stages'].writerow([S['stage'], it, int(met)])
+        report_progress(done, it, int(met))
         if st['fail'] and not met:      # on_timeout = 'fail' (criteria not met): the run ends here, the reader fails it
             S['done'] = True
             O.pause()
@@ -345,6 +364,8 @@ def control():
             return
         start_stage(S['stage'] + 1)
         st = STAGES[S['stage']]
+    elif _time.time() - S['shown'] >= 1.0:      # at most once a second of wall time
+        report_progress(done, it)
     apply_motions(st)
 
 

@@ -34,6 +34,12 @@ from pathlib import Path
 from reference_dem.fileio import atomic_json, atomic_text
 
 from .figures import COLORS, pyplot, save_figure
+from .progress import Batch
+
+
+def _counted(batch: Batch | None) -> Batch:
+    """The bench's counter of measurements ([k/N], elapsed, left; on a terminal only), or a silent one."""
+    return batch if batch is not None else Batch(0, quiet=True)
 
 
 def without_effects(raw: dict, drop: list[str]) -> dict:
@@ -68,10 +74,11 @@ def time_steps(case, steps: int):
     return 1e6 * (time.perf_counter() - t0) / steps, sim
 
 
-def effect_rows(work: Path, case_path: Path, steps: int, repeats: int = 7, log=print) -> list[dict]:
+def effect_rows(work: Path, case_path: Path, steps: int, repeats: int = 7, log=print, batch=None) -> list[dict]:
     """Every variant of the compression of ``case_path`` timed ``repeats`` times, round-robin (so that a
     busy moment of the machine does not fall on one variant only), best of the repeats."""
     from reference_dem.case import case_from_dict
+    item = _counted(batch).start(f"1. cost of each effect: {len(VARIANTS)} variants x {repeats}", live=False)
     base = compression_case(work, case_path)
     names = {"gravity": ["gravity"], "dashpots": ["dashpots"], "coulomb": ["coulomb"],
              "tangential_spring": ["tangential_spring"], "servo": ["servo walls"],
@@ -83,6 +90,7 @@ def effect_rows(work: Path, case_path: Path, steps: int, repeats: int = 7, log=p
         for k, case in enumerate(cases):
             us, sims[k] = time_steps(case, steps)
             best[k] = min(best[k], us)
+    item.finish()
     rows = []
     for (label, drop), us, sim in zip(VARIANTS, best, sims):
         computes = sim.plan.effects()
@@ -149,33 +157,36 @@ def _difference_timing(ad, opts: dict, case_for, lengths: tuple[int, int], prefi
 
 
 def compression_rows(work: Path, case_path: Path, engines: list[str], steps: int = 5000, log=print,
-                     best_so_far=float("inf")) -> list[dict]:
+                     best_so_far=float("inf"), batch=None) -> list[dict]:
     """Time per step of each engine on the compression. The reference is timed again between the external
     engines' runs, and its row is the best of all its timings (``best_so_far``: those of section 1)."""
+    batch = _counted(batch)
     case = compression_case(work, case_path)
     ref = [best_so_far]
 
     def time_ref():
         ref.append(min(time_steps(case, steps)[0] for _ in range(3)))
 
-    time_ref()
+    with batch.start("2. the 46-disc compression: reference", live=False):
+        time_ref()
     rows = [{"engine": "reference", "option": "", "us_per_step": min(ref)}]
     for eng, ad, opts, missing in _external_engines(engines):
         if missing is not None:
             rows.append({"engine": eng, "option": _option(opts), "us_per_step": float("nan"), "note": str(missing)})
             continue
         # 16000 steps between the two runs, best of three each
-        us, startup = _difference_timing(ad, opts, lambda k: compression_case(work, case_path, k * case.dt),
-                                         (2000, 18000), work / f"{eng}{opts.get('np', '')}", 3)
-        rows.append({"engine": eng, "option": _option(opts), "us_per_step": us, "startup_s": startup})
-        log(f"  {eng} {opts}: {us:.2f} us/step")
-        time_ref()
+        with batch.start(f"2. the 46-disc compression: {eng} {_option(opts)}".rstrip(), live=False):
+            us, startup = _difference_timing(ad, opts, lambda k: compression_case(work, case_path, k * case.dt),
+                                             (2000, 18000), work / f"{eng}{opts.get('np', '')}", 3)
+            rows.append({"engine": eng, "option": _option(opts), "us_per_step": us, "startup_s": startup})
+            log(f"  {eng} {opts}: {us:.2f} us/step")
+            time_ref()
     rows[0]["us_per_step"] = min(ref)
     log(f"  reference: {min(ref):.3f} us/step (best of {3 * (len(ref) - 1)} runs here and section 1's best)")
     return rows
 
 
-def whole_process_rows(work: Path, case_path: Path, engines, log=print) -> list[dict]:
+def whole_process_rows(work: Path, case_path: Path, engines, log=print, batch=None) -> list[dict]:
     """The full compression (to 15 % strain) as a whole process: reference warm and cold, external engines.
 
     Warm: the kernel cache and Python's bytecode cache filled by a first run, best of three. Cold: an
@@ -192,19 +203,23 @@ def whole_process_rows(work: Path, case_path: Path, engines, log=print) -> list[
         subprocess.run(cmd, check=True, env={**env, **extra}, capture_output=True)
         return time.perf_counter() - t0
 
+    batch = _counted(batch)
     rows = []
     cold = tempfile.mkdtemp(prefix="crossdem-cold-")
-    rows.append({"what": "reference, cold kernel cache", "wall_s": once({"CROSSDEM_CACHE": cold,
-                                                                          "NUMBA_CACHE_DIR": cold})})
+    with batch.start("2. whole process: reference, cold kernel cache", live=False):
+        rows.append({"what": "reference, cold kernel cache", "wall_s": once({"CROSSDEM_CACHE": cold,
+                                                                              "NUMBA_CACHE_DIR": cold})})
     log(f"  whole process, {rows[-1]['what']}: {rows[-1]['wall_s']:.2f} s")
-    once({})
-    rows.append({"what": "reference, warm cache", "wall_s": min(once({}) for _ in range(3))})
+    with batch.start("2. whole process: reference, warm cache", live=False):
+        once({})
+        rows.append({"what": "reference, warm cache", "wall_s": min(once({}) for _ in range(3))})
     log(f"  whole process, {rows[-1]['what']}: {rows[-1]['wall_s']:.2f} s")
     for eng, ad, opts, missing in _external_engines(engines):
         if missing is not None or opts:              # serial only
             continue
-        best = min(ad.run_one(case, work / f"whole_{eng}", case_text=dump_toml(case.raw))["engine_run"]["wall_time_s"]
-                   for _ in range(2))
+        with batch.start(f"2. whole process: {eng}", live=False):
+            best = min(ad.run_one(case, work / f"whole_{eng}", case_text=dump_toml(case.raw))["engine_run"]
+                       ["wall_time_s"] for _ in range(2))
         rows.append({"what": f"{eng} (engine process)", "wall_s": best})
         log(f"  whole process, {eng}: {rows[-1]['wall_s']:.2f} s")
     return rows
@@ -277,12 +292,14 @@ print(json.dumps({"N": n, "us_per_step": 1e6 * dt / steps, "ns_per_particle_step
 """
 
 
-def scaling_rows(sizes, work: Path, engines=("liggghts",), log=print, extra_steps=None) -> list[dict]:
+def scaling_rows(sizes, work: Path, engines=("liggghts",), log=print, extra_steps=None, batch=None) -> list[dict]:
     """Reference (in a fresh process per N) and LIGGGHTS serial and np = 2 on the scaling case of each N;
     LIGGGHTS by the difference of two run lengths (``extra_steps`` apart, default a few seconds' worth)."""
     from reference_dem.case import dump_toml
+    batch = _counted(batch)
     rows = []
     for n in sizes:
+        item = batch.start(f"3. scaling: reference N = {n}", live=False)
         case = scaling_case(n, work)
         path = work / f"scale{n}.toml"
         atomic_text(path, dump_toml(case.raw))
@@ -295,6 +312,7 @@ def scaling_rows(sizes, work: Path, engines=("liggghts",), log=print, extra_step
         r = min(runs, key=lambda x: x["ns_per_particle_step"])
         r.update(engine="reference", option="", bytes_per_disc=(r["maxrss_MB"] - r["base_MB"]) * 2 ** 20 / n)
         rows.append(r)
+        item.finish()
         log(f"  reference N = {n}: {r['ns_per_particle_step']:.1f} ns/particle-step, peak RSS {r['maxrss_MB']:.0f} MB")
         for eng, ad, opts, missing in _external_engines(engines, only=("liggghts",)):
             if missing is not None:
@@ -302,8 +320,9 @@ def scaling_rows(sizes, work: Path, engines=("liggghts",), log=print, extra_step
             # steps between the two run lengths: a few seconds of LIGGGHTS (~50 ns per particle-step), so
             # that the start-up's scatter (0.1 s) does not show in the difference
             extra = extra_steps or max(200, int(5e7 / n))
-            us, _ = _difference_timing(ad, opts, lambda k: scaling_case(n, work, duration=k * 1e-4),
-                                       (100, 100 + extra), work / f"scale{n}_{eng}{opts.get('np', '')}", 2)
+            with batch.start(f"3. scaling: {eng} {_option(opts)} N = {n}".replace("  ", " "), live=False):
+                us, _ = _difference_timing(ad, opts, lambda k: scaling_case(n, work, duration=k * 1e-4),
+                                           (100, 100 + extra), work / f"scale{n}_{eng}{opts.get('np', '')}", 2)
             rows.append({"engine": eng, "option": _option(opts), "N": n, "us_per_step": us,
                          "ns_per_particle_step": 1e3 * us / n})
             log(f"  {eng} {opts} N = {n}: {rows[-1]['ns_per_particle_step']:.1f} ns/particle-step")
@@ -316,23 +335,26 @@ def scaling_rows(sizes, work: Path, engines=("liggghts",), log=print, extra_step
 
 
 def dense_rows(work: Path, case_path: Path, engines, log=print, steps: int = 1000,
-               extra_steps: int = 2000) -> list[dict]:
+               extra_steps: int = 2000, batch=None) -> list[dict]:
     """The biaxial protocol at scale: the compression stage of ``case_path`` (biaxial10k: 10,000 discs) from
     the reference's prepared state (prepared once per work directory, about 100 s at 10,000 discs).
     Reference: best of three fresh runs of ``steps`` steps; LIGGGHTS serial and np = 2: the difference
     of two run lengths ``extra_steps`` apart, best of two."""
+    batch = _counted(batch)
     tag = f"prep_{case_path.stem}"
-    case = compression_case(work, case_path, tag=tag)
-    n = case.particles.n
-    us = min(time_steps(case, steps)[0] for _ in range(3))
+    with batch.start(f"4. {case_path.name}: reference (with its preparation)", live=False):
+        case = compression_case(work, case_path, tag=tag)
+        n = case.particles.n
+        us = min(time_steps(case, steps)[0] for _ in range(3))
     rows = [{"engine": "reference", "option": "", "N": n, "us_per_step": us, "ns_per_particle_step": 1e3 * us / n}]
     log(f"  reference, {case_path.name}: {rows[-1]['ns_per_particle_step']:.1f} ns/particle-step")
     for eng, ad, opts, missing in _external_engines(engines, only=("liggghts",)):
         if missing is not None:
             continue
-        us, _ = _difference_timing(ad, opts, lambda k: compression_case(work, case_path, k * case.dt, tag),
-                                   (200, 200 + extra_steps),
-                                   work / f"dense_{case_path.stem}_{eng}{opts.get('np', '')}", 2)
+        with batch.start(f"4. {case_path.name}: {eng} {_option(opts)}".rstrip(), live=False):
+            us, _ = _difference_timing(ad, opts, lambda k: compression_case(work, case_path, k * case.dt, tag),
+                                       (200, 200 + extra_steps),
+                                       work / f"dense_{case_path.stem}_{eng}{opts.get('np', '')}", 2)
         rows.append({"engine": eng, "option": _option(opts), "N": n, "us_per_step": us,
                      "ns_per_particle_step": 1e3 * us / n})
         log(f"  {eng} {opts}, {case_path.name}: {rows[-1]['ns_per_particle_step']:.1f} ns/particle-step")
@@ -396,27 +418,37 @@ def _yes(ok: bool) -> str:
     return "yes" if ok else "**no**"
 
 
+def measurements(engines, sizes, dense: bool) -> int:
+    """How many measurements ``run_bench`` makes (the count of its progress lines)."""
+    ext = [(e, o) for e, _, o, missing in _external_engines(list(engines)) if missing is None]
+    lig = sum(e == "liggghts" for e, _ in ext)
+    return 1 + (1 + len(ext)) + (2 + sum(not o for _, o in ext)) + len(sizes) * (1 + lig) + (1 + lig) * dense
+
+
 def run_bench(out: Path, case_path: Path, steps: int = 20000, engines=("reference", "yade", "liggghts"),
-              sizes=(1000, 10000, 100000), log=print, dense_case: Path | None = None) -> dict:
+              sizes=(1000, 10000, 100000), log=print, dense_case: Path | None = None, quiet: bool = False) -> dict:
     """Every section into ``out`` (bench.md, bench.json, bench_scaling.png; runs under ``out/work``):
     sections 1-2 on the compression of ``case_path`` (biaxial46), section 4 on ``dense_case``
-    (biaxial10k; None: no section 4)."""
+    (biaxial10k; None: no section 4). ``quiet``: no progress lines (none either when stderr is not a
+    terminal); the timed runs themselves draw none."""
     out.mkdir(parents=True, exist_ok=True)
     work = out / "work"
     work.mkdir(exist_ok=True)
     machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
                f"Python {platform.python_version()}, numba {__import__('numba').__version__}")
+    batch = Batch(measurements(engines, sizes, dense_case is not None), quiet=quiet)
     log("1. cost of each effect (46-disc compression)")
-    effects = effect_rows(work, case_path, min(steps, 5000), repeats=15, log=log)
+    effects = effect_rows(work, case_path, min(steps, 5000), repeats=15, log=log, batch=batch)
     log("2. the 46-disc compression")
-    comp = compression_rows(work, case_path, list(engines), log=log, best_so_far=effects[0]["us_per_step"])
-    whole = whole_process_rows(work, case_path, list(engines), log)
+    comp = compression_rows(work, case_path, list(engines), log=log, best_so_far=effects[0]["us_per_step"],
+                            batch=batch)
+    whole = whole_process_rows(work, case_path, list(engines), log, batch=batch)
     log("3. scaling with N")
-    scale = scaling_rows(sizes, work, [e for e in engines if e != "reference"], log)
+    scale = scaling_rows(sizes, work, [e for e in engines if e != "reference"], log, batch=batch)
     dense_r = []
     if dense_case is not None:
         log(f"4. the biaxial protocol at 10,000 discs ({dense_case}; the preparation runs once, ~100 s)")
-        dense_r = dense_rows(work, dense_case, [e for e in engines if e != "reference"], log)
+        dense_r = dense_rows(work, dense_case, [e for e in engines if e != "reference"], log, batch=batch)
     rows = targets(comp, whole, scale, effects, dense_r)
     report = {"machine": machine, "effects": effects, "compression": comp, "whole_process": whole,
               "scaling": scale, "dense": dense_r,

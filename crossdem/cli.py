@@ -1,55 +1,28 @@
 """The ``crossdem`` command line.
 
-    crossdem run CASE [--engine reference] [--out DIR] [--set key=value ...] [--force]
-    crossdem check CASE [--set key=value ...]
-    crossdem bench [--out DIR]
+    crossdem run CASE [--engine reference] [--out DIR] [--set key=value ...] [--force] [--quiet]
+    crossdem check CASE [--set key=value ...] [--engine E] [--show-step [STAGE]]
+    crossdem engines [--json]
+    crossdem bench [--out DIR] [--quiet]
     crossdem sweep CASE --out DIR [--axes dt,rate,count,form,precision] [--engines reference,yade]
-    crossdem stability --out DIR [--engines reference,yade,liggghts] [--cases PATTERN,...]
+    crossdem stability --out DIR [--engines reference,yade,liggghts] [--cases PATTERN,...] [--quiet]
     crossdem stiffness CASE --out DIR [--factors 1,10,100] [--seeds 1,2,3,4]
+    crossdem vtk RUN_DIR [...] [--pvpython-script FILE] [--incomplete]
     crossdem reports [--out reports] [--work runs/reports] [--only compare,sweep,stability,bench] [--quiet]
 
 Exit status: 0 done, 1 the run failed (engine error, blow-up), 2 bad input (nothing written).
+Progress (crossdem.progress) goes to stderr when it is a terminal, for every engine; --quiet: none.
 """
 from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 from reference_dem.errors import (CaseError, CrossdemError, EngineMissingError, TimeStepError,
                                   UnsupportedEffectError)
-from reference_dem.progress import Progress as StageProgress
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
-
-
-class Progress(StageProgress):
-    """One line on stderr, refreshed at most every `every` seconds."""
-
-    def __init__(self, every: float = 1.0, stream=None, quiet: bool = False):
-        self.every, self.stream, self.quiet = every, stream or sys.stderr, quiet
-        self.last = 0.0
-        self.t0 = time.perf_counter()
-
-    def step(self, sim, stage, done, total):
-        now = time.perf_counter()
-        if self.quiet or (now - self.last < self.every and done < total):
-            return
-        self.last = now
-        ke = sim.kinetic_energy()
-        self.stream.write(f"\r[{stage.name}] step {done}/{total} ({100.0 * done / max(total, 1):5.1f} %)  "
-                          f"t = {sim.t:.4f} s  KE = {ke:.3e} J  {now - self.t0:7.1f} s elapsed ")
-        self.stream.flush()
-
-    def warn(self, msg):
-        self.stream.write(f"\ncrossdem: warning: {msg}\n")
-        self.stream.flush()
-
-    def stage_done(self, sim, stage, reason):
-        if not self.quiet:
-            self.stream.write(f"\n[{stage.name}] ended at t = {sim.t:.4f} s after {reason}\n")
-            self.stream.flush()
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -73,12 +46,19 @@ def _parser() -> argparse.ArgumentParser:
                         "(liggghts under MPI); protocol=engine (run the preparation stages on the engine too, "
                         "default: on the reference); timeout_s=600")
     r.add_argument("--force", action="store_true", help="run even if dt exceeds the estimated critical step")
-    r.add_argument("--quiet", action="store_true", help="no progress line")
+    r.add_argument("--quiet", action="store_true", help="no progress line (none either when stderr is not a terminal)")
     c = sub.add_parser("check", help="validate a case file and print what its step computes")
     c.add_argument("case")
     c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     c.add_argument("--show-step", nargs="?", const="", default=None, metavar="STAGE",
                    help="print the generated step module of STAGE ('stage' or 'branch/stage'; default: the first)")
+    c.add_argument("--engine", default=None,
+                   help="also say whether this engine accepts the case, with every reason if not (exit 2)")
+    en = sub.add_parser("engines", help="every engine: version, installed, and what it supports",
+                        description="A table of every engine (adapters.ENGINES): version, whether it is installed "
+                                    "here, the effects it maps or refuses (from the effects' declarations), wall "
+                                    "geometry and motions, stage options, precisions, MPI, engine options.")
+    en.add_argument("--json", action="store_true", help="the same facts as JSON")
     cp = sub.add_parser("compare", help="run a case on several engines and judge whether they agree",
                         description="Runs CASE on each engine (reusing finished runs of the same case and engine "
                                     "version), compares them and writes report.html, report.md, verdicts.csv. "
@@ -90,6 +70,7 @@ def _parser() -> argparse.ArgumentParser:
     cp.add_argument("--out", default=None, help="report directory (default: runs/compare/<case name>; the report of record: crossdem reports)")
     cp.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     cp.add_argument("--seeds", default=None, help="ensemble seeds, e.g. 1,2,3,4 (default: the case's [compare] seeds)")
+    cp.add_argument("--quiet", action="store_true", help="no progress lines (none either when stderr is not a terminal)")
     b = sub.add_parser("bench", help="time per step of the reference engine (writes a report)")
     b.add_argument("--out", default="runs/bench", help="report directory (default: runs/bench; the report of record: crossdem reports)")
     b.add_argument("--steps", type=int, default=20000, help="timed steps per configuration")
@@ -101,6 +82,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="the 46-disc compression case of sections 1-2 (default: cases/biaxial46.toml)")
     b.add_argument("--dense-case", default="cases/biaxial10k.toml",
                    help="the case of section 4 (default: cases/biaxial10k.toml)")
+    b.add_argument("--quiet", action="store_true", help="no progress lines (none either when stderr is not a terminal)")
     st = sub.add_parser("stability", help="run the hard cases (cases/hard) on every engine: stable / refused / failed",
                         description="Run every hard case on every engine and write stability.csv, .md, .json, .png "
                                     "to --out. Exit 1 only if the reference fails a criterion.")
@@ -126,6 +108,15 @@ def _parser() -> argparse.ArgumentParser:
     _add_sweep_parser(sub)
     from .records import add_parser as add_reports_parser
     add_reports_parser(sub)
+    vt = sub.add_parser("vtk", help="(re)write the ParaView files of run directories: vtk/*.vtu and run.pvd",
+                        description="Write vtk/{discs,contacts,walls}_NNNN.vtu and run.pvd (open it in ParaView) "
+                                    "for each RUN_DIR from its result files; crossdem run does this for every run.")
+    vt.add_argument("runs", nargs="*", metavar="RUN_DIR",
+                    help="a run directory, or the --out of a case with branches (then each of its runs)")
+    vt.add_argument("--pvpython-script", metavar="FILE",
+                    help="write the pvpython script that renders a run.pvd as the paper's Fig. 4 (discs coloured "
+                         "by speed, force chains as tubes scaled by fn)")
+    vt.add_argument("--incomplete", action="store_true", help="also runs that did not complete (failed, interrupted)")
     return ap
 
 
@@ -134,32 +125,28 @@ def _error(msg: str) -> None:
 
 
 def cmd_run(args) -> int:
-    from adapters import get_adapter
     from reference_dem.case import dump_toml, load_case
+    from .api import engine_ready
     try:
         case = load_case(args.case, args.overrides)
-        adapter = get_adapter(args.engine)
-        adapter.check(case)
-        from reference_dem.timestep import check_time_step
-        check_time_step(case, args.force)        # the guard, for every engine, before any file is written
-    except (CaseError, TimeStepError, UnsupportedEffectError) as e:
+        opts = _engine_options(args.engine_opts)
+        # engine options, refusals, the time-step guard, the executable: before any file is written
+        adapter = engine_ready(case, args.engine, opts, args.force)
+    except (CaseError, TimeStepError, UnsupportedEffectError, EngineMissingError) as e:
         _error(str(e))
         return EXIT_BAD_INPUT
     out = Path(args.out) if args.out else Path("runs") / case.name
+    from .progress import RunLine
+    progress = RunLine(quiet=args.quiet, warn_always=True)       # on a terminal only; warnings always
     try:
-        opts = _engine_options(args.engine_opts)
-        if args.engine != "reference":
-            adapter.profile(**opts).which()        # missing executable: said before anything is written
-    except (CaseError, EngineMissingError) as e:
-        _error(str(e))
-        return EXIT_BAD_INPUT
-    try:
-        metas = adapter.run(case, out, force_dt=args.force, progress=Progress(quiet=args.quiet),
+        metas = adapter.run(case, out, force_dt=args.force, progress=progress,
                             command=["crossdem"] + sys.argv[1:], case_text=dump_toml(case.raw), **opts)
     except KeyboardInterrupt:
+        progress.close()
         _error(f"interrupted; the run in {out} is marked 'interrupted'")
         return 130
     except CrossdemError as e:
+        progress.close()
         _error(f"{e} (the run in {out} is marked 'failed')")
         return EXIT_FAILED
     for name, meta in metas.items():
@@ -167,6 +154,9 @@ def cmd_run(args) -> int:
         print(f"{name}: {meta['steps']} steps, t = {meta['t_end']:.6g} s, wall time {meta['wall_time_s']:.2f} s "
               f"({meta['step_time_us']:.2f} us/step), energy balance error {en.get('balance_error_rel', 0):.2e} "
               f"(relative)")
+    from .paraview import write_run
+    for run_dir in ([out / name for name in metas] if case.branches else [out]):
+        print(_vtk_line(write_run(run_dir)))
     if case.branches:
         from .report import biaxial_report
         biaxial_report(case, out, metas)
@@ -174,7 +164,36 @@ def cmd_run(args) -> int:
     return EXIT_OK
 
 
+def _vtk_line(written) -> str:
+    return f"ParaView: {written.pvd} ({written.snapshots} snapshots, {written.bytes / 1e6:.2f} MB)"
+
+
+def cmd_vtk(args) -> int:
+    from .paraview import run_directories, write_run
+    if not args.runs and not args.pvpython_script:
+        _error("vtk: give a RUN_DIR or --pvpython-script FILE")
+        return EXIT_BAD_INPUT
+    for path in args.runs:
+        dirs = run_directories(path)
+        if not dirs:
+            _error(f"vtk: {path}: not a run directory (no meta.json in it or in its subdirectories)")
+            return EXIT_BAD_INPUT
+        for run_dir in dirs:
+            try:
+                print(_vtk_line(write_run(run_dir, allow_incomplete=args.incomplete)))
+            except CrossdemError as e:
+                _error(f"vtk: {e}")
+                return EXIT_BAD_INPUT
+    if args.pvpython_script:
+        from .paraview_state import write_script
+        script = write_script(args.pvpython_script)
+        print(f"pvpython script {script}; run: pvpython --force-offscreen-rendering {script} RUN_DIR/run.pvd "
+              f"--png fig4.png")
+    return EXIT_OK
+
+
 def _engine_options(items) -> dict:
+    """--engine-opt KEY=VALUE items as a dict (names are checked against the engine's by api.engine_ready)."""
     opts = {}
     for it in items:
         if "=" not in it:
@@ -210,11 +229,86 @@ def cmd_check(args) -> int:
         plans = stage_plans(case)
         name = args.show_step or next(iter(plans))
         if name not in plans:
-            _error(f"--show-step {name!r}: no such stage; stages: " + ", ".join(plans))
+            from reference_dem.tables import unknown
+            _error(f"--show-step {name!r}: expected " + unknown("stage", name, plans))
             return EXIT_BAD_INPUT
         print(f"# step of stage '{name}':")
         print(step_source(plans[name]), end="")
+    if args.engine is not None:
+        return _check_engine(case, args.engine)
     return EXIT_OK
+
+
+def _check_engine(case, engine: str) -> int:
+    """Whether ``engine`` accepts the case: exit 0, or every reason, one a line, and exit 2."""
+    from adapters import get_adapter
+    from reference_dem.errors import CrossdemError
+    try:
+        adapter = get_adapter(engine)
+    except CaseError as e:
+        _error(str(e))
+        return EXIT_BAD_INPUT
+    reasons = adapter.refusals(case)
+    try:
+        adapter.profile().which()
+        where = ""
+    except CrossdemError as e:
+        where = f" (not installed here: {e})"
+    if not reasons:
+        print(f"engine '{engine}' accepts the case{where}")
+        return EXIT_OK
+    print(f"engine '{engine}' refuses the case, {len(reasons)} reason{'s' if len(reasons) > 1 else ''}{where}:")
+    for what, why in reasons:
+        print(f"  {what}: {why}")
+    return EXIT_BAD_INPUT
+
+
+def cmd_engines(args) -> int:
+    import json
+    from adapters import ENGINES, capabilities
+    caps = [capabilities(name) for name in ENGINES]
+    print(json.dumps(caps, indent=2) if args.json else _engines_text(caps))
+    return EXIT_OK
+
+
+def _engines_text(caps) -> str:
+    """The engines table: versions, an effects matrix, then each engine's refusals and other facts."""
+    names = [c["engine"] for c in caps]
+    w = max(len(n) for n in names) + 2
+    lines = [f"{'engine':<{w}}{'installed':<11}version"]
+    lines += [f"{c['engine']:<{w}}{'yes' if c['installed'] else 'no':<11}{c['version']}" for c in caps]
+    effects = list(caps[0]["effects"])
+    we = max(len(e) for e in effects) + 2
+    word = {"mapped": "yes", "partly": "partly", "refused": "no"}
+    lines += ["", f"{'effect':<{we}}" + "".join(f"{n:<{w}}" for n in names)]
+    lines += [f"{e:<{we}}" + "".join(f"{word[c['effects'][e]['status']]:<{w}}" for c in caps) for e in effects]
+    lines.append("(yes: mapped; partly: some settings refused, listed below; no: refused)")
+    for c in caps:
+        lines += ["", f"{c['engine']}: {c['version']}"]
+        refused = [r for e in c["effects"].values() for r in e["refused"]]
+        if refused:
+            lines.append("  refused settings (the effects' declarations):")
+            lines += [f"    {what}: {why}" for what, why in refused]
+        motions = c["walls"]["motions"]
+        no = [m for m, ok in motions.items() if ok is not True]
+        lines.append(f"  walls: {c['walls']['geometry']}; motions {', '.join(m for m in motions if m not in no)}"
+                     + (f"; not {', '.join(no)}" if no else ""))
+        stage_no = {o: why for o, why in c["stage_options"].items() if why is not True}
+        lines.append(f"  stage options: all {len(c['stage_options'])} honoured" if not stage_no else
+                     f"  stage options: all {len(c['stage_options'])} but "
+                     + "; ".join(f"{o} ({why})" for o, why in stage_no.items()))
+        lines.append("  precisions: " + ", ".join(
+            p + " (" + ", ".join(([v["executable"]] if v["executable"] else [])
+                                 + ([] if v["installed"] else ["not installed"])) + ")"
+            if v["executable"] or not v["installed"] else p for p, v in c["precisions"].items()))
+        if c["rigid_limit"]:
+            lines.append("  rigid-contact limit: specimen cases only, compared on " + ", ".join(c["rigid_limit"]))
+        mpi = c["mpi"]
+        lines.append("  MPI: no" if mpi is None else f"  MPI: --engine-opt {mpi['option']}=N ({mpi['launcher']} "
+                     + ("installed" if mpi["launcher_installed"] else "not installed") + ")")
+        lines.append("  engine options (--engine-opt NAME=VALUE):" + ("" if c["engine_options"] else " none"))
+        lines += [f"    {k}: {v}" for k, v in c["engine_options"].items()]
+    return "\n".join(lines)
 
 
 def cmd_compare(args) -> int:
@@ -238,7 +332,7 @@ def cmd_compare(args) -> int:
         return EXIT_BAD_INPUT
     out = Path(args.out) if args.out else Path("runs") / "compare" / case.name
     try:
-        code, _ = compare(case, engines, out, overrides)
+        code, _ = compare(case, engines, out, overrides, quiet=args.quiet)
     except CrossdemError as e:
         _error(str(e))
         return EXIT_FAILED
@@ -254,7 +348,7 @@ def cmd_bench(args) -> int:
             return EXIT_BAD_INPUT
     run_bench(Path(args.out), Path(args.case), steps=args.steps, engines=[e for e in args.engines.split(",") if e],
               sizes=[int(n) for n in args.sizes.split(",") if n],
-              dense_case=None if args.no_dense else Path(args.dense_case))
+              dense_case=None if args.no_dense else Path(args.dense_case), quiet=args.quiet)
     return EXIT_OK
 
 
@@ -312,7 +406,8 @@ def cmd_reports(args) -> int:
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     return {"reports": cmd_reports, "run": cmd_run, "check": cmd_check, "bench": cmd_bench, "compare": cmd_compare,
-            "stability": cmd_stability, "stiffness": cmd_stiffness, "sweep": cmd_sweep}[args.command](args)
+            "stability": cmd_stability, "stiffness": cmd_stiffness, "sweep": cmd_sweep, "vtk": cmd_vtk,
+            "engines": cmd_engines}[args.command](args)
 
 
 if __name__ == "__main__":

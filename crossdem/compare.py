@@ -27,6 +27,7 @@ from reference_dem import quantities
 from reference_dem.fileio import atomic_text, jsonable, read_json
 
 from .figures import COLORS, pyplot, save_figure
+from .progress import Batch
 
 EXIT_AGREE, EXIT_DISAGREE = 0, 3
 QUANTITIES = quantities.COMPARED          # the registry's compared quantities (reference_dem.quantities)
@@ -70,34 +71,51 @@ def same_run(meta_path: Path, case, engine: str, version: str | None) -> bool:
             and (version is None or meta.get("engine", {}).get("version") == version))
 
 
-def run_or_reuse(case, engine: str, out: Path, log=print) -> dict:
-    """Run a case (with branches) on an engine into ``out``, or reuse a finished run of the same case and
-    engine version. Returns {run name: run directory}."""
+def same_packing(a, b) -> bool:
+    """Whether cases ``a`` and ``b`` are the same run: the same case text (so the same generated packing,
+    seed included, and the same everything else) and, as a check of the generator, the same discs."""
+    from reference_dem.case import dump_toml
+    pa, pb = a.particles, b.particles
+    return (dump_toml(a.raw) == dump_toml(b.raw) and pa.n == pb.n
+            and all(np.array_equal(getattr(pa, c), getattr(pb, c)) for c in ("x", "y", "r", "vx", "vy", "omega")))
+
+
+def finished_runs(case, engine: str, out: Path) -> bool:
+    """Whether ``out`` holds finished runs of this case (as run: ``meta.case``) on this engine and version: with
+    branches, the reference's preparation and every branch from its saved state."""
     from adapters import get_adapter
-    from reference_dem.case import branch_case, dump_toml, read_state
-    adapter = get_adapter(engine)
-    version = None
+    from reference_dem.case import branch_case, read_state
     if engine != "reference":
-        version = adapter.profile().version()
+        version = get_adapter(engine).profile().version()
     else:
         from reference_dem import __version__ as version
+    if not case.branches:
+        return same_run(out / "meta.json", case, engine, version)
+    if not same_run(out / "prepare" / "meta.json", case, "reference", None):
+        return False
+    state = read_state(out / "initial_state.json")
+    return all(same_run(out / b.name / "meta.json",
+                        branch_case(case, b, state, state_path=(out / "initial_state.json").resolve()), engine, version)
+               for b in case.branches)
+
+
+def run_or_reuse(case, engine: str, out: Path, log=print, batch: Batch | None = None) -> dict:
+    """Run a case (with branches) on an engine into ``out``, or reuse a finished run of the same case and
+    engine version. Returns {run name: run directory}. ``batch`` counts it (crossdem.progress)."""
+    from adapters import get_adapter
+    from reference_dem.case import dump_toml
+    adapter = get_adapter(engine)
     names = ["prepare"] + [b.name for b in case.branches] if case.branches else [case.name]
     dirs = {n: (out / n if case.branches else out) for n in names}
-    reusable = True
-    if case.branches:
-        reusable = same_run(out / "prepare" / "meta.json", case, "reference", None)
-        if reusable:
-            state = read_state(out / "initial_state.json")
-            for b in case.branches:
-                bc = branch_case(case, b, state, state_path=(out / "initial_state.json").resolve())
-                reusable &= same_run(out / b.name / "meta.json", bc, engine, version)
-    else:
-        reusable = same_run(out / "meta.json", case, engine, version)
+    reusable = finished_runs(case, engine, out)
+    batch = batch if batch is not None else Batch(0, quiet=True)
     if reusable:
         log(f"  {engine}: reusing the finished runs in {out}")
+        batch.skip()
         return dirs
     log(f"  {engine}: running {case.name} into {out}")
-    adapter.run(case, out, command=["crossdem", "compare"], case_text=dump_toml(case.raw))
+    with batch.start(f"{engine} {case.name} ({'/'.join(out.parts[-2:])})") as progress:
+        adapter.run(case, out, command=["crossdem", "compare"], case_text=dump_toml(case.raw), progress=progress)
     return dirs
 
 
@@ -108,6 +126,50 @@ def branch_results(run_dir: Path) -> dict:
     from reference_dem.results import load_run
     m = quantities.measure(load_run(run_dir))
     return {"run": m.run, "spec": m.spec, "points": m.points, "measures": m.measures, "q": quantities.values(m)}
+
+
+def keep_read_snapshots(run_dir: Path, r: dict) -> dict:
+    """Cut an ensemble member's branch run down to the snapshots compare reads of it, once measured (``r``:
+    its ``branch_results``): the six points of Figs. 4-5 (the quantities read the stage's first and the
+    peak's) and those not labelled periodic (initial, stage ends). Which snapshot is nearest a point cannot be known
+    before the run (the peak is the stage's largest stress ratio), so the run writes the case's snapshots
+    and the rest are dropped here; every snapshot a point chose is kept, so it stays the nearest and the
+    quantities measured again are the same. Rows are kept as written; ``meta.snapshots_kept`` records it,
+    and large files (native engine output included) are stored compressed. Returns ``r`` measured again."""
+    import gzip
+    from reference_dem.fileio import atomic_json
+    from reference_dem.results import COMPRESSED, compress_large, result_path
+    meta = read_json(run_dir / "meta.json")
+    if "snapshots_kept" in meta:           # a run kept so before: reused as it is
+        compress_engine_output(run_dir)
+        return r
+    snaps = r["run"].snapshots
+    keep = set(r["points"].values()) | set(snaps.snapshot[snaps.label != "periodic"])
+    for name in ("snapshots.csv",) + COMPRESSED:
+        path = result_path(run_dir, name)
+        with (gzip.open(path, "rt", newline="") if path.suffix == ".gz" else open(path, newline="")) as f:
+            lines = f.readlines()
+        kept = lines[:1] + [ln for ln in lines[1:] if int(ln.split(",", 1)[0]) in keep]
+        atomic_text(run_dir / name, "".join(kept))
+        if path.name != name:
+            path.unlink()
+    meta["snapshots_kept"] = {"by": "crossdem compare (ensemble member)", "kept": len(keep), "of": len(snaps)}
+    atomic_json(run_dir / "meta.json", meta)
+    compress_large(run_dir, COMPRESSED)
+    compress_engine_output(run_dir)
+    return branch_results(run_dir)
+
+
+ENGINE_OUTPUT_COMPRESS_ABOVE = 2 ** 18     # bytes: native engine files over this are stored as NAME.gz
+
+
+def compress_engine_output(run_dir: Path) -> None:
+    """Store the files of an external engine's native output (``engine/``: dumps, logs, stdout; read only by
+    the adapter's reader when the run ends) over ENGINE_OUTPUT_COMPRESS_ABOVE gzip-compressed."""
+    from reference_dem.results import compress_large
+    if (run_dir / "engine").is_dir():
+        compress_large(run_dir / "engine", sorted(p.name for p in (run_dir / "engine").iterdir()),
+                       ENGINE_OUTPUT_COMPRESS_ABOVE)
 
 
 def divergence(run_a, run_b) -> tuple[np.ndarray, np.ndarray]:
@@ -174,7 +236,7 @@ def verification_cases(cases_dir="cases") -> tuple:
     return impact, load_case(root / "disc_on_floor.toml")
 
 
-def verification(engines: list[str], out: Path, log=print, cases_dir="cases") -> list[dict]:
+def verification(engines: list[str], out: Path, log=print, cases_dir="cases", batch=None) -> list[dict]:
     """The two-disc impact and the disc on a floor on every engine, against the analytic answers."""
     from reference_dem.analytic import normal_impact, resting_overlap
     from reference_dem.results import load_run
@@ -190,7 +252,7 @@ def verification(engines: list[str], out: Path, log=print, cases_dir="cases") ->
     g = floor.param("gravity", "g")
     ov_exact = resting_overlap(mf, g, floor.param("normal_spring", "kn"))
     for eng in engines:
-        dirs = run_or_reuse(impact, eng, out / "verification" / eng / "impact", log)
+        dirs = run_or_reuse(impact, eng, out / "verification" / eng / "impact", log, batch)
         run = load_run(dirs[impact.name])
         p = run.particles
         last = p[p.snapshot == p.snapshot.max()]
@@ -203,7 +265,7 @@ def verification(engines: list[str], out: Path, log=print, cases_dir="cases") ->
         rows.append({"case": "two-disc impact", "quantity": "contact duration (s)", "engine": eng, "value": tc,
                      "exact": tc_exact, "rel_error": (tc - tc_exact) / tc_exact,
                      "tolerance": max(2 * dt / tc_exact, 0.0), "note": f"counted in steps of dt = {dt:g} s"})
-        dirs = run_or_reuse(floor, eng, out / "verification" / eng / "floor", log)
+        dirs = run_or_reuse(floor, eng, out / "verification" / eng / "floor", log, batch)
         run = load_run(dirs[floor.name])
         _, cons = run.snapshot(int(run.snapshots.snapshot.iloc[-1]))
         ov = float(cons.overlap.iloc[0]) if len(cons) else float("nan")
@@ -321,8 +383,9 @@ def fig_ensemble(ens: dict, branch: str, path: Path):
 
 # ----------------------------------------------------------------------------- the whole comparison
 def compare(case, engines: list[str], out: Path, overrides=(), log=print,
-            cases_dir="cases") -> tuple[int, list[Verdict]]:
-    """Run (or reuse) and judge; ``cases_dir`` holds the contact-level verification cases."""
+            cases_dir="cases", quiet: bool = False) -> tuple[int, list[Verdict]]:
+    """Run (or reuse) and judge; ``cases_dir`` holds the contact-level verification cases; ``quiet``: no
+    progress lines (none either when stderr is not a terminal)."""
     from reference_dem.case import load_case
     verification_cases(cases_dir)              # a missing verification case: refused before anything is written
     tol = dict(case.compare)
@@ -331,8 +394,18 @@ def compare(case, engines: list[str], out: Path, overrides=(), log=print,
     r_min = float(case.particles.r.min())
     verdicts: list[Verdict] = []
     log(f"compare {case.name}: engines {', '.join(engines)}")
-    dirs = {eng: run_or_reuse(case, eng, out / "runs" / eng, log) for eng in engines}
+    # the ensemble's packings; one that is the main runs' packing (the same case text) is not run again
+    seeds = list(case.compare["seeds"])
+    seed_cases = {seed: load_case(case.source, list(overrides) + [f"particles.generate.seed={seed}"]) for seed in seeds}
+    own = {seed for seed, cs in seed_cases.items() if same_packing(cs, case)}
+    # every run_or_reuse below, counted: main runs, ensemble, verification (two cases per engine)
+    batch = Batch(len(engines) * (1 + len(seeds) - len(own))
+                  + 2 * sum(rigid_limit_quantities(e) is None for e in engines), quiet=quiet)
+    dirs = {eng: run_or_reuse(case, eng, out / "runs" / eng, log, batch) for eng in engines}
     results = {b: {eng: branch_results(dirs[eng][b]) for eng in engines} for b in branches}
+    for b in branches:
+        for eng in engines:
+            compress_engine_output(dirs[eng][b])
     ref = engines[0]
     div_curves, div_info = {}, {}
     for b in branches:
@@ -381,13 +454,19 @@ def compare(case, engines: list[str], out: Path, overrides=(), log=print,
                                         tol["energy_balance_rel"], abs(en) <= tol["energy_balance_rel"]))
     # ensemble
     ens = {b: {eng: [] for eng in engines} for b in branches}
-    seeds = list(case.compare["seeds"])
     for seed in seeds:
-        cs = load_case(case.source, list(overrides) + [f"particles.generate.seed={seed}"])
-        for eng in engines:
-            d = run_or_reuse(cs, eng, out / "ensemble" / f"seed{seed}" / eng, log)
+        cs = seed_cases[seed]
+        if seed in own and all(finished_runs(cs, eng, out / "runs" / eng) for eng in engines):
+            # the main runs are this packing (the same case text, which their meta.case holds): used, not rerun
+            log(f"  seed {seed}: the main runs in {out / 'runs'} (the same case text)")
             for b in branches:
-                ens[b][eng].append(branch_results(d[b]))
+                for eng in engines:
+                    ens[b][eng].append(results[b][eng])
+            continue
+        for eng in engines:
+            d = run_or_reuse(cs, eng, out / "ensemble" / f"seed{seed}" / eng, log, batch)
+            for b in branches:
+                ens[b][eng].append(keep_read_snapshots(d[b], branch_results(d[b])))
     if len(seeds) >= 2:
         for b in branches:
             for eng in engines[1:]:
@@ -404,7 +483,7 @@ def compare(case, engines: list[str], out: Path, overrides=(), log=print,
                                             "; rigid limit: the reference at the case's Kn is not rigid, see "
                                             "crossdem stiffness")))
     # contact-level verification
-    ver = verification([e for e in engines if rigid_limit_quantities(e) is None], out, log, cases_dir)
+    ver = verification([e for e in engines if rigid_limit_quantities(e) is None], out, log, cases_dir, batch)
     for row in ver:
         lim = tol["verification_rtol"] + row.get("tolerance", 0.0)     # + the counting resolution of a duration
         verdicts.append(Verdict("verification", row["case"], row["quantity"], row["engine"],

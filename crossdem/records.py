@@ -69,7 +69,7 @@ PARTS: tuple[Part, ...] = (
          "[compare] tolerances (report.html has the figures)",
          ("compare", CASE, "--engines", "reference,yade,liggghts", "--out", "{work}"), "report.md",
          {0: "the engines agree", 3: "the engines differ: a finding, written in the report"},
-         quiet_flag=None, needs=("yade", "liggghts")),
+         needs=("yade", "liggghts")),
     Part("sweep", "sweep", "What accuracy costs in time",
          "the accuracy-cost sweep of the paper case's first branch: time step, loading rate, disc count, "
          "normal-force form, YADE precision; the cheapest setting within 1 % of converged",
@@ -82,7 +82,7 @@ PARTS: tuple[Part, ...] = (
     Part("bench", "bench", "What the reference costs",
          "time per step of the reference beside YADE and LIGGGHTS: cost of each effect, the 46-disc compression, "
          "scaling to 10^5 discs, the biaxial protocol at 10^4 discs; the performance targets",
-         ("bench", "--out", "{work}"), "bench.md", {0: "done"}, quiet_flag=None, needs=("yade", "liggghts")),
+         ("bench", "--out", "{work}"), "bench.md", {0: "done"}, needs=("yade", "liggghts")),
 )
 
 

@@ -1,4 +1,5 @@
-"""The biaxial report: the paper's Figs. 3-5, VTK files and a text summary, from run directories.
+"""The biaxial report: the paper's Figs. 3-5 and a text summary, from run directories (the ParaView
+files of every run are ``crossdem.paraview``'s, written by ``crossdem run``).
 
 Everything here reads the common result format (``reference_dem.results.load_run``) and measures
 with ``reference_dem.specimen`` (the compression stage, its six points: the rule is in that module)
@@ -94,35 +95,9 @@ def fig5(run, snaps: dict, path: Path, title: str, bins: int = 18):
     save_figure(fig, path, dpi=DPI)
 
 
-# ----------------------------------------------------------------------------- VTK
-def write_vtk(run, out: Path) -> int:
-    """Legacy-VTK polydata per snapshot: particles (points, radius, velocity) and contacts (lines, fn)."""
-    out.mkdir(parents=True, exist_ok=True)
-    n = 0
-    for k in run.snapshots.snapshot:
-        parts, cons = run.snapshot(int(k))
-        lines = ["# vtk DataFile Version 3.0", f"crossdem particles snapshot {k}", "ASCII", "DATASET POLYDATA",
-                 f"POINTS {len(parts)} double"]
-        lines += [f"{x!r} {y!r} 0.0" for x, y in zip(parts.x, parts.y)]
-        lines += [f"POINT_DATA {len(parts)}", "SCALARS radius double 1", "LOOKUP_TABLE default"]
-        lines += [repr(r) for r in parts.r]
-        lines += ["VECTORS velocity double"] + [f"{vx!r} {vy!r} 0.0" for vx, vy in zip(parts.vx, parts.vy)]
-        (out / f"particles_{int(k):04d}.vtk").write_text("\n".join(lines) + "\n")
-        pc = cons[cons.j >= 0]
-        idx = {int(i): m for m, i in enumerate(parts.id)}
-        lines = ["# vtk DataFile Version 3.0", f"crossdem contacts snapshot {k}", "ASCII", "DATASET POLYDATA",
-                 f"POINTS {len(parts)} double"]
-        lines += [f"{x!r} {y!r} 0.0" for x, y in zip(parts.x, parts.y)]
-        lines += [f"LINES {len(pc)} {3 * len(pc)}"] + [f"2 {idx[int(i)]} {idx[int(j)]}" for i, j in zip(pc.i, pc.j)]
-        lines += [f"CELL_DATA {len(pc)}", "SCALARS fn double 1", "LOOKUP_TABLE default"] + [repr(f) for f in pc.fn]
-        (out / f"contacts_{int(k):04d}.vtk").write_text("\n".join(lines) + "\n")
-        n += 1
-    return n
-
-
 # ----------------------------------------------------------------------------- the report
 def biaxial_report(case, out, metas: dict) -> dict:
-    """Figures, VTK and summary for a case with branches (one per friction angle). Returns the summary."""
+    """Figures and summary for a case with branches (one per friction angle). Returns the summary."""
     from reference_dem.results import load_run
     out = Path(out)
     branches = [b.name for b in case.branches]
@@ -141,7 +116,6 @@ def biaxial_report(case, out, metas: dict) -> dict:
     for b, run in runs.items():
         fig4(run, snaps[b], out / f"fig4_force_chains_{b}.png", b)
         fig5(run, snaps[b], out / f"fig5_contact_directions_{b}.png", b)
-        write_vtk(run, out / b / "vtk")
     prep_spec = specimen_of_run(load_run(out / "prepare"))
     summary = {}
     for b, m in measured.items():

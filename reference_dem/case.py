@@ -21,7 +21,7 @@ import numpy as np
 from .effects import EFFECTS, Param
 from .errors import CaseError
 from .stages import Branch, Stage, WallMotion, parse_motion, parse_stages
-from .tables import Table as _Table, check_number
+from .tables import Table as _Table, check_number, unknown
 
 
 # ----------------------------------------------------------------------------- values
@@ -75,6 +75,7 @@ class Case:
     branches: tuple["Branch", ...] = ()
     source: str = ""
     raw: Mapping = field(default_factory=dict, repr=False)
+    snapshot_times: tuple[float, ...] = ()     # [output] snapshot_times (s from the run's start), sorted
 
     def has(self, effect: str) -> bool:
         return effect in self.effects
@@ -111,6 +112,9 @@ COMPARE_DEFAULTS = {
     "verification_rtol": 1.0e-3,      # contact-level cases against the analytic answers
 }
 COMPARE_LISTS = {"seeds": []}         # ensemble of initial packings (particles.generate.seed values)
+# the tables of a case file (case_from_dict reads each one that is present)
+TABLES = ("case", "geometry", "material", "walls", "particles", "effects", "time", "neighbours", "output", "stages",
+          "specimen", "compare", "branches")
 
 # ----------------------------------------------------------------------------- reading helpers
 def _readonly(a) -> np.ndarray:
@@ -125,9 +129,9 @@ def _effects(t: _Table) -> dict[str, Effect]:
     for name in list(t.data):
         if name not in EFFECTS:
             t.taken.add(name)
-            raise CaseError(t.key(name), t.data[name], "an effect name, one of " + ", ".join(EFFECTS))
+            raise CaseError(t.key(name), t.data[name], unknown("effect name", name, EFFECTS))
         spec = EFFECTS[name]
-        et = t.table(name)
+        et = t.table(name, known=spec.params)
         params = {}
         for pname, p in spec.params.items():
             key = et.key(pname)
@@ -199,7 +203,7 @@ def _particles(t: _Table, density: float, walls, base_dir: Path | None = None) -
         arrays = {c: np.array(v) for c, v in cols.items()}
     else:
         from .packing import generate_assembly
-        g = t.table("generate")
+        g = t.table("generate", known=("radii", "counts", "seed", "region", "gap"))
         radii = g.raw("radii")
         counts = g.raw("counts")
         if not isinstance(radii, list) or not radii:
@@ -284,7 +288,9 @@ def apply_override(data: dict, key: str, value) -> None:
         if isinstance(node, list):
             nxt = next((item for item in node if isinstance(item, dict) and item.get("name") == part), None)
             if nxt is None:
-                raise CaseError(".".join(parts[:k + 1]), part, "the name of an existing item")
+                kind = {"walls": "wall", "stages": "stage", "branches": "branch"}.get(parts[k - 1] if k else "", "item")
+                names = [item.get("name") for item in node if isinstance(item, dict) and "name" in item]
+                raise CaseError(".".join(parts[:k + 1]), part, unknown(f"{kind} name", part, names))
         elif nxt is None:
             nxt = node[part] = {}
         if not isinstance(nxt, (dict, list)):
@@ -315,7 +321,7 @@ def load_case(path, overrides: list[str] | tuple[str, ...] = ()) -> Case:
 def case_from_dict(data: dict, source: str = "", validate_branches: bool = True) -> Case:
     raw = copy.deepcopy(data)
     base_dir = Path(source).parent if source else None
-    top = _Table(data, "")
+    top = _Table(data, "", TABLES)
     ct = top.table("case")
     name = ct.string("name")
     description = ct.string("description", "")
@@ -339,8 +345,10 @@ def case_from_dict(data: dict, source: str = "", validate_branches: bool = True)
     ot = top.table("output", {})
     series_every = ot.integer("series_every", 100, lo=1)
     snapshot_every = ot.integer("snapshot_every", 0, lo=0)
+    snapshot_times = ot.raw("snapshot_times", [])
     ot.done()
     stages = parse_stages(top.raw("stages"), walls, dt)
+    snapshot_times = _snapshot_times(ot.key("snapshot_times"), snapshot_times, snapshot_every, stages, dt)
     if particles.generator is not None and "packing" in particles.generator and \
             effects["normal_spring"].params["form"] == "incremental":
         raise CaseError("effects.normal_spring.form", "incremental",
@@ -353,7 +361,11 @@ def case_from_dict(data: dict, source: str = "", validate_branches: bool = True)
         specimen = {}
         for k in ("axial", "lateral"):
             v = sp.raw(k)
-            if not isinstance(v, list) or len(v) != 2 or not all(x in names for x in v):
+            bad = [x for x in v if x not in names] if isinstance(v, list) else []
+            if isinstance(v, list) and len(v) == 2 and bad and isinstance(bad[0], str):
+                raise CaseError(sp.key(k), v, "two wall names [first, second]: "
+                                + unknown("wall name", bad[0], sorted(names)))
+            if not isinstance(v, list) or len(v) != 2 or bad:
                 raise CaseError(sp.key(k), v, "two wall names [first, second] from " + ", ".join(sorted(names)))
             specimen[k] = tuple(v)
         sp.done()
@@ -388,11 +400,34 @@ def case_from_dict(data: dict, source: str = "", validate_branches: bool = True)
     top.done()
     case = Case(name, description, thickness, density, particles, walls, MappingProxyType(effects), dt, force_dt,
                 skin, series_every, snapshot_every, stages, specimen, MappingProxyType(compare), tuple(branches),
-                source, MappingProxyType(raw))
+                source, MappingProxyType(raw), snapshot_times)
     if validate_branches:
         for b in case.branches:    # bad input in a branch is reported now, before anything runs
             branch_case(case, b, state_of_case(case))
     return case
+
+
+def _snapshot_times(key: str, times, snapshot_every: int, stages, dt: float) -> tuple[float, ...]:
+    """[output] snapshot_times: times in s from the start of the run (for a branch: of the branch run, the
+    shared state), an alternative to snapshot_every; each is taken at the nearest step. Sorted, distinct
+    steps, after step 0 (the initial snapshot is always written) and within the longest the run can last
+    (the sum of its stages' durations)."""
+    if times == []:
+        return ()
+    total = sum(st.duration for st in stages)
+    if not isinstance(times, list) or not all(isinstance(t, (int, float)) and not isinstance(t, bool)
+                                              and math.isfinite(t) for t in times):
+        raise CaseError(key, times, "a list of times in s from the start of the run")
+    if snapshot_every:
+        raise CaseError(key, times, f"either snapshot_times or snapshot_every (here {snapshot_every}), not both: "
+                        "set snapshot_every = 0")
+    steps = [round(t / dt) for t in times]
+    if any(b <= a for a, b in zip(steps, steps[1:])):
+        raise CaseError(key, times, f"times in increasing order, at least one step (dt = {dt:g} s) apart")
+    if steps[0] < 1 or times[-1] > total * (1 + 1e-12):
+        raise CaseError(key, times, f"times within the run: after its start (t >= dt / 2 = {dt / 2:g} s) and "
+                        f"at most the sum of its stages' durations ({total:g} s)")
+    return tuple(float(t) for t in times)
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:

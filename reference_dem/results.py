@@ -8,6 +8,9 @@ Layout (see ARCHITECTURE.md for every column):
     snapshots.csv   index of snapshots (snapshot, step, t, stage, label)
     particles.csv   per snapshot: id, x, y, r, vx, vy, omega, theta
     contacts.csv    per snapshot: i, j (j < 0: wall -j-1), nx, ny, fn, ft, overlap
+Large files: a particles.csv or contacts.csv over ``COMPRESS_ABOVE`` bytes at the run's end is stored
+gzip-compressed as particles.csv.gz / contacts.csv.gz instead (the same CSV; ``zcat`` shows it);
+``load_run`` reads either. Smaller runs keep the plain CSV.
 Sign conventions: n points from body i to body j; fn (along n) and ft (along t = n rotated
 +90 deg) are the force on body j, body i gets the opposite. For wall contacts i is the disc and
 n points from the disc towards the wall. Velocities are whole-step values.
@@ -15,7 +18,10 @@ n points from the disc towards the wall. Velocities are whole-step values.
 from __future__ import annotations
 
 import csv
+import gzip
 import json
+import os
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ResultError
-from .fileio import atomic_json
+from .fileio import atomic_json, temp_path
 
 FORMAT_VERSION = 1
 PARTICLE_COLUMNS = ["snapshot", "id", "x", "y", "r", "vx", "vy", "omega", "theta"]
@@ -32,6 +38,34 @@ SNAPSHOT_COLUMNS = ["snapshot", "step", "t", "stage", "label"]
 ENERGY_COLUMNS = ["e_kin_trans", "e_kin_rot", "e_spring_n", "e_spring_t", "w_gravity", "w_walls",
                   "d_dashpot", "d_slip", "d_break", "e_balance_error"]
 RESULT_FILES = ("meta.json", "case.toml", "series.csv", "snapshots.csv", "particles.csv", "contacts.csv")
+COMPRESSED = ("particles.csv", "contacts.csv")      # stored as NAME.gz when over COMPRESS_ABOVE bytes
+COMPRESS_ABOVE = 4 * 2 ** 20
+GZIP_LEVEL = 3          # 3x faster than gzip's 9 on these files, 3.5 % larger
+
+
+def compress_large(directory, names, above: int = COMPRESS_ABOVE) -> list[str]:
+    """Replace each of ``names`` in ``directory`` larger than ``above`` bytes by NAME.gz (deterministic: no
+    time stamp or file name in the gzip header); returns the names compressed."""
+    done = []
+    for name in names:
+        path = Path(directory) / name
+        if not path.is_file() or path.stat().st_size <= above:
+            continue
+        tmp = temp_path(path.with_name(name + ".gz"))
+        with open(path, "rb") as src, open(tmp, "wb") as raw, \
+                gzip.GzipFile(filename="", mode="wb", fileobj=raw, compresslevel=GZIP_LEVEL, mtime=0) as dst:
+            shutil.copyfileobj(src, dst, 2 ** 20)
+        os.replace(tmp, path.with_name(name + ".gz"))
+        path.unlink()
+        done.append(name)
+    return done
+
+
+def result_path(directory, name: str) -> Path:
+    """The file of result ``name`` (e.g. 'particles.csv') in a run directory: plain or NAME.gz."""
+    path = Path(directory) / name
+    gz = path.with_name(name + ".gz")
+    return gz if not path.exists() and gz.exists() else path
 
 
 def series_columns(wall_names) -> list[str]:
@@ -50,7 +84,7 @@ class RunWriter:
         meta_path = self.dir / "meta.json"
         if meta_path.exists():            # a previous run here: mark it gone before touching its files
             meta_path.unlink()
-        for name in RESULT_FILES[1:]:
+        for name in RESULT_FILES[1:] + tuple(n + ".gz" for n in COMPRESSED):
             (self.dir / name).unlink(missing_ok=True)
         self.meta = dict(meta, status="running", format_version=FORMAT_VERSION,
                          started=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
@@ -94,6 +128,7 @@ class RunWriter:
     def finish(self, status: str, **extra) -> None:
         for f in self._files.values():
             f.close()
+        compress_large(self.dir, COMPRESSED, COMPRESS_ABOVE)
         self.meta.update(extra, status=status, finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
         atomic_json(self.dir / "meta.json", self.meta, indent=2)
 
@@ -133,7 +168,7 @@ def load_run(out_dir, allow_incomplete: bool = False) -> RunResult:
         raise ResultError(f"{d}: run status is '{meta.get('status')}', not 'complete'"
                           + (f" ({meta['error']})" if meta.get("error") else ""))
     try:
-        frames = {k: pd.read_csv(d / f"{k}.csv") for k in ("series", "snapshots", "particles", "contacts")}
-    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
+        frames = {k: pd.read_csv(result_path(d, f"{k}.csv")) for k in ("series", "snapshots", "particles", "contacts")}
+    except (OSError, EOFError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
         raise ResultError(f"{d}: unreadable result file: {e}") from None
     return RunResult(d, meta, frames["series"], frames["snapshots"], frames["particles"], frames["contacts"])

@@ -6,7 +6,8 @@ of the stage, ``on_timeout`` (criteria not met at the duration: ``warn``, record
 ``criteria_met = false`` in ``meta.stages``, or ``fail`` the run naming the stage), ``save_state``
 and the wall motions in force (``WallMotion``, persisting into later stages). The case's
 ``[output]`` adds a series row every ``series_every`` steps and a snapshot every
-``snapshot_every`` steps (both counted from step 0 of the run).
+``snapshot_every`` steps (both counted from step 0 of the run), or instead a snapshot at each of
+``snapshot_times`` (s from the start of the run, each at its nearest step).
 
 - ``StagePlan`` (``plan_stages(case)``) is the schedule of a stage in steps: its length, its check
   points, series rows and snapshots, the reasons it ends with. The reference and pymunk loops use it
@@ -20,6 +21,7 @@ and the wall motions in force (``WallMotion``, persisting into later stages). Th
 """
 from __future__ import annotations
 
+import bisect
 import math
 import time
 from dataclasses import dataclass
@@ -29,7 +31,7 @@ from typing import Any, Mapping, Protocol
 from .effects import WALL_MOTIONS
 from .errors import CaseError, EngineFailedError, ResultError, UnsupportedEffectError
 from .progress import SILENT
-from .tables import Table
+from .tables import Table, unknown
 
 
 # ----------------------------------------------------------------------------- values
@@ -81,6 +83,7 @@ STAGE_OPTIONS = {
     "save_state": "state_<stage>.json (positions, whole-step velocities, wall points) at the stage's end",
     "series_every": "a series row every series_every steps of the run, and one at each stage's end",
     "snapshot_every": "a snapshot every snapshot_every steps of the run (0: stage ends only)",
+    "snapshot_times": "a snapshot at each of the listed times (s from the run's start, nearest step)",
     "walls.fixed": "a wall at rest in the stage",
     "walls.velocity": "a wall moving at a prescribed velocity in the stage",
     "walls.servo": "a servo wall (C11) in the stage",
@@ -89,6 +92,10 @@ STAGE_OPTIONS = {
 
 
 # ----------------------------------------------------------------------------- parsing
+# the keys of a [[stages]] table (every one is read when present)
+STAGE_KEYS = ("name", "duration", "until", "check_every", "save_state", "on_timeout", "walls")
+
+
 def parse_motion(t: Table, wall_names) -> WallMotion:
     kind = t.string("motion", "fixed", WALL_MOTIONS)
     if kind == "fixed":
@@ -96,6 +103,10 @@ def parse_motion(t: Table, wall_names) -> WallMotion:
     if kind == "velocity":
         return WallMotion("velocity", velocity=t.vector("velocity"))
     scale = t.raw("target_scale", None)
+    bad = [x for x in scale if isinstance(x, str) and x not in wall_names] if isinstance(scale, list) else []
+    if bad and len(scale) == 4:
+        raise CaseError(t.key("target_scale"), scale, "four wall names [a, b, c, d] (target = target_force * "
+                        "span(a, b) / span(c, d)): " + unknown("wall name", bad[0], sorted(wall_names)))
     if scale is not None and (not isinstance(scale, list) or len(scale) != 4
                               or not all(isinstance(x, str) and x in wall_names for x in scale)):
         raise CaseError(t.key("target_scale"), scale,
@@ -115,7 +126,7 @@ def parse_stages(items, walls, dt) -> tuple[Stage, ...]:
     out = []
     current = {w.name: w.motion for w in walls}
     for k, item in enumerate(items):
-        t = Table(item, f"stages[{k}]")
+        t = Table(item, f"stages[{k}]", STAGE_KEYS)
         name = t.string("name")
         duration = t.number("duration", None, lo=0.0, lo_open=True, unit="s") if t.has("duration") else None
         t.taken.add("duration")
@@ -125,14 +136,13 @@ def parse_stages(items, walls, dt) -> tuple[Stage, ...]:
             for c in list(ut.data):
                 if c not in STAGE_CRITERIA:
                     ut.taken.add(c)
-                    raise CaseError(ut.key(c), ut.data[c], "a stop criterion, one of " + ", ".join(STAGE_CRITERIA))
+                    raise CaseError(ut.key(c), ut.data[c], unknown("stop criterion", c, STAGE_CRITERIA))
                 if c == "wall_force_above":
                     ft = ut.table(c)
                     for wname in list(ft.data):
                         if wname not in names:
                             ft.taken.add(wname)
-                            raise CaseError(ft.key(wname), ft.data[wname], "a wall name, one of "
-                                            + ", ".join(sorted(names)))
+                            raise CaseError(ft.key(wname), ft.data[wname], unknown("wall name", wname, sorted(names)))
                         ft.number(wname, lo=0.0, lo_open=True, unit="N")
                     ft.done()
                     until[c] = MappingProxyType({k: float(v) for k, v in ft.data.items()})
@@ -140,8 +150,7 @@ def parse_stages(items, walls, dt) -> tuple[Stage, ...]:
                     until[c] = ut.number(c, lo=0.0, lo_open=True)
             ut.done()
         if duration is None:
-            raise CaseError(t.key("duration"), None,
-                            "a positive duration in s (the stage's limit even when 'until' criteria are given)")
+            t.missing("duration", "a positive duration in s (the stage's limit even when 'until' criteria are given)")
         check_every = t.integer("check_every", 100, lo=1)
         save_state = t.boolean("save_state", False)
         on_timeout = t.string("on_timeout", "warn", ("warn", "fail"))
@@ -150,7 +159,7 @@ def parse_stages(items, walls, dt) -> tuple[Stage, ...]:
             for wname in list(wt.data):
                 if wname not in names:
                     wt.taken.add(wname)
-                    raise CaseError(wt.key(wname), wt.data[wname], "a wall name, one of " + ", ".join(sorted(names)))
+                    raise CaseError(wt.key(wname), wt.data[wname], unknown("wall name", wname, sorted(names)))
                 mt = wt.table(wname)
                 current[wname] = parse_motion(mt, names)
                 mt.done()
@@ -186,20 +195,27 @@ def stage_options_used(case) -> dict[str, list[str]]:
     add("series_every", "[output]")
     if case.snapshot_every:
         add("snapshot_every", "[output]")
+    if case.snapshot_times:
+        add("snapshot_times", "[output]")
     return {k: used[k] for k in STAGE_OPTIONS if k in used}
+
+
+def stage_option_refusals(engine: str, case, unsupported: Mapping[str, str], more=()) -> list[tuple[str, str]]:
+    """Every (what, why) for which the engine cannot run the case's stages: the options it declares it cannot
+    honour (``unsupported``: option -> why), then its own checks of stage values (``more``: (what, why) pairs)."""
+    undeclared = sorted(set(unsupported) - set(STAGE_OPTIONS))
+    if undeclared:
+        raise ValueError(f"engine '{engine}' declares unknown stage options {undeclared}")
+    used = stage_options_used(case)
+    return [(f"stage option {opt} (in {', '.join(used[opt])})", why)
+            for opt, why in unsupported.items() if opt in used] + list(more)
 
 
 def check_stage_options(engine: str, case, unsupported: Mapping[str, str], more=()) -> None:
     """Refuse a case that uses stage options the engine declares it cannot honour (``unsupported``:
     option -> why) or that fails the engine's own stage checks (``more``: (what, why) pairs), naming
     every reason in one UnsupportedEffectError, before anything is written."""
-    unknown = sorted(set(unsupported) - set(STAGE_OPTIONS))
-    if unknown:
-        raise ValueError(f"engine '{engine}' declares unknown stage options {unknown}")
-    used = stage_options_used(case)
-    reasons = [(f"stage option {opt} (in {', '.join(used[opt])})", why)
-               for opt, why in unsupported.items() if opt in used]
-    reasons += list(more)
+    reasons = stage_option_refusals(engine, case, unsupported, more)
     if reasons:
         what = "; ".join(w for w, _ in reasons)
         raise UnsupportedEffectError(engine, what, "; ".join(f"{w}: {why}" for w, why in reasons))
@@ -218,15 +234,16 @@ def criteria_text(until) -> str:
 @dataclass(frozen=True)
 class StagePlan:
     """The schedule of one stage in steps. Series rows and snapshots fall on run steps that are
-    multiples of series_every / snapshot_every; check points on stage steps that are multiples of
-    check_every (only with criteria); the stage ends at a check point where all criteria hold or
-    after ``steps`` steps; then a series row (if that step has none) and the stage-end snapshot,
-    then the state if ``save_state``."""
+    multiples of series_every / snapshot_every, snapshots also on ``snapshot_steps`` (the run steps of
+    [output] snapshot_times); check points on stage steps that are multiples of check_every (only with
+    criteria); the stage ends at a check point where all criteria hold or after ``steps`` steps; then a
+    series row (if that step has none) and the stage-end snapshot, then the state if ``save_state``."""
     index: int
     stage: Stage
     steps: int
     series_every: int
     snapshot_every: int
+    snapshot_steps: tuple[int, ...] = ()
 
     @property
     def name(self) -> str:
@@ -252,13 +269,19 @@ class StagePlan:
             k = min(k, max(self.check_every - done % self.check_every, skip))
         if self.snapshot_every:
             k = min(k, self.snapshot_every - step % self.snapshot_every)
+        i = bisect.bisect_right(self.snapshot_steps, step)
+        if i < len(self.snapshot_steps):
+            k = min(k, self.snapshot_steps[i] - step)
         return k
 
     def series_due(self, step: int) -> bool:
         return step % self.series_every == 0
 
     def snapshot_due(self, step: int) -> bool:
-        return bool(self.snapshot_every) and step % self.snapshot_every == 0
+        if self.snapshot_every and step % self.snapshot_every == 0:
+            return True
+        i = bisect.bisect_left(self.snapshot_steps, step)
+        return i < len(self.snapshot_steps) and self.snapshot_steps[i] == step
 
     def check_due(self, done: int) -> bool:
         return self.checks and done % self.check_every == 0
@@ -275,8 +298,14 @@ class StagePlan:
         return f"stage '{st.name}' reached its duration {st.duration:g} s without meeting " + criteria_text(st.until)
 
 
+def snapshot_steps(case) -> tuple[int, ...]:
+    """The run steps of [output] snapshot_times (each time at its nearest step)."""
+    return tuple(round(t / case.dt) for t in case.snapshot_times)
+
+
 def stage_plan(case, stage, index: int = -1) -> StagePlan:
-    return StagePlan(index, stage, stage_steps(stage, case.dt), case.series_every, case.snapshot_every)
+    return StagePlan(index, stage, stage_steps(stage, case.dt), case.series_every, case.snapshot_every,
+                     snapshot_steps(case))
 
 
 def plan_stages(case) -> list[StagePlan]:

@@ -71,8 +71,9 @@ def test_figures_vtk_and_summary_are_written(biaxial):
         assert (biaxial / name).stat().st_size > 10000, name          # a real plot, not an empty canvas
     summary = (biaxial / "summary.md").read_text()
     assert "peak_stress_ratio" in summary and "void ratio" in summary
-    vtk = sorted((biaxial / "phi30" / "vtk").glob("particles_*.vtk"))
-    assert vtk and vtk[0].read_text().startswith("# vtk DataFile Version 3.0")
+    # ParaView output of every run directory (crossdem/paraview.py), no legacy .vtk files any more
+    assert 'name="discs"' in (biaxial / "phi30" / "run.pvd").read_text()
+    assert sorted((biaxial / "phi30" / "vtk").glob("discs_*.vtu")) and not list(biaxial.glob("**/*.vtk"))
 
 
 def test_case_file_holds_the_paper_parameters():

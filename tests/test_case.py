@@ -97,13 +97,13 @@ def test_the_builders_are_valid_cases():
 def test_unknown_top_level_key():
     d = impact()
     d["colour"] = "red"
-    case_error(d, "colour", "red", ("no such key", "effects", "particles", "time"))
+    case_error(d, "colour", "red", ("unknown key 'colour'", "effects", "particles", "time"))
 
 
 def test_unknown_key_inside_a_table():
     d = impact()
     d["effects"]["dashpots"]["betta"] = 5e-4
-    case_error(d, "effects.dashpots.betta", 5e-4, ("no such key", "beta"))
+    case_error(d, "effects.dashpots.betta", 5e-4, ("unknown key 'betta'", "did you mean 'beta'?"))
 
 
 @pytest.mark.parametrize("path", [("time", "dtt"), ("geometry", "thick"), ("output", "every"),
@@ -111,19 +111,19 @@ def test_unknown_key_inside_a_table():
 def test_unknown_key_in_other_tables(path):
     d = impact()
     d[path[0]][path[1]] = 1.0
-    case_error(d, ".".join(path), 1.0, "no such key")
+    case_error(d, ".".join(path), 1.0, f"unknown key '{path[1]}'")
 
 
 def test_unknown_key_in_a_particle_and_a_wall_and_a_stage():
     d = impact()
     d["particles"]["list"][1]["mass"] = 1.0
-    case_error(d, "particles.list[1].mass", 1.0, "no such key")
+    case_error(d, "particles.list[1].mass", 1.0, "unknown key 'mass'")
     d = box()
     d["walls"][2]["colour"] = "red"
-    case_error(d, "walls[2].colour", "red", "no such key")
+    case_error(d, "walls[2].colour", "red", "unknown key 'colour'")
     d = box()
     d["stages"][1]["steps"] = 10
-    case_error(d, "stages[1].steps", 10, "no such key")
+    case_error(d, "stages[1].steps", 10, "unknown key 'steps'")
 
 
 def test_unknown_effect_name_lists_the_valid_ones():
@@ -269,7 +269,7 @@ def test_servo_wall_in_a_stage_missing_target_force():
 def test_unknown_wall_motion_and_unknown_wall_in_a_stage():
     d = box()
     d["walls"][0]["motion"] = "shake"
-    case_error(d, "walls[0].motion", "shake", ("'fixed'", "'velocity'", "'servo'"))
+    case_error(d, "walls[0].motion", "shake", ("unknown value 'shake'", "valid: fixed, velocity, servo"))
     d = box()
     d["stages"][0]["walls"] = {"roof": {"motion": "fixed"}}
     case_error(d, "stages[0].walls.roof", {"motion": "fixed"}, ("bottom", "top", "left", "right"))

@@ -144,7 +144,7 @@ def test_good_run_exit_status_and_files(impact_run):
     rc, out, stdout = impact_run
     assert rc == 0
     assert "two_disc_impact: 500 steps" in stdout and str(out) in stdout
-    assert sorted(p.name for p in out.iterdir()) == sorted(RESULT_FILES)
+    assert sorted(p.name for p in out.iterdir()) == sorted(RESULT_FILES + ("run.pvd", "vtk"))
     meta = json.loads((out / "meta.json").read_text())
     assert meta["status"] == "complete" and meta["steps"] == 500
     assert meta["t_end"] == pytest.approx(0.05, rel=1e-12)

@@ -226,7 +226,8 @@ def test_cli_stability_shows_progress(tmp_path, capsys):
     assert main(["stability", "--out", str(tmp_path / "st"), "--suite", str(SUITE), "--engines", "reference",
                  "--cases", "08b"]) == 0
     err = capsys.readouterr().err
-    assert "[0/1 done] 08b_wall_overlap_beyond_tolerance on reference ..." in err and "[1/1] 08b" in err
+    # the result line of each cell; the counter's start line is a terminal's only (tests/test_progress.py)
+    assert "[1/1] 08b_wall_overlap_beyond_tolerance on reference: refused" in err and " ... " not in err
     assert "refused (pass)" in err
 
 

@@ -1,5 +1,5 @@
 """One stage protocol on every engine: each stage option (every criterion, check_every, duration
-alone, on_timeout warn and fail, save_state, series_every, snapshot_every, per-stage wall motions)
+alone, on_timeout warn and fail, save_state, series_every, snapshot_every or snapshot_times, per-stage wall motions)
 is either honoured, with the reference's stage ends, reasons and criteria_met, or refused before
 any file is written with a message naming the option.
 
@@ -89,9 +89,10 @@ def reference_run(tmp_path_factory):
 
 def test_the_scene_uses_every_stage_option():
     used = stage_options_used(_case(ALL_OPTIONS))
-    missing = set(STAGE_OPTIONS) - set(used) - {"on_timeout.fail", "walls.servo.target_scale"}
+    missing = set(STAGE_OPTIONS) - set(used) - {"on_timeout.fail", "walls.servo.target_scale", "snapshot_times"}
     assert not missing
     assert "on_timeout.fail" in stage_options_used(_case(FAILING))
+    assert "snapshot_times" in stage_options_used(_times_case())     # the alternative to snapshot_every
 
 
 def _expected_schedule(case, meta_stages):
@@ -150,6 +151,45 @@ def test_every_stage_option_is_honoured_as_on_the_reference(engine, reference_ru
     assert np.array_equal(np.asarray(state["particles"]["x"]), parts.x.to_numpy())
     if engine in ("yade", "liggghts"):
         assert np.allclose(state["particles"]["x"], ref_state["particles"]["x"], rtol=0, atol=1e-9)
+
+
+# [output] snapshot_times instead of snapshot_every: s from the run's start, each at its nearest step; steps
+# 3 and 11 fall in 'collide' or 'press', 40 and 47 in 'hold' or later, 200 past the run's end (never reached)
+SNAPSHOT_TIMES = [0.0003, 0.0011, 0.004, 0.00471, 0.02]
+
+
+def _times_case():
+    d = _scene(ALL_OPTIONS, snapshot_every=0)
+    d["output"]["snapshot_times"] = SNAPSHOT_TIMES
+    return case_from_dict(d)
+
+
+@pytest.mark.parametrize("engine", ENGINE_NAMES)
+def test_snapshot_times_are_honoured_as_on_the_reference(engine, reference_run, tmp_path):
+    out = tmp_path / "run"
+    _adapter(engine).run(_times_case(), out)
+    run = load_run(out)
+    got = run.meta["stages"]
+    assert [(s["name"], s["steps"]) for s in got if s["name"] in EXPECTED_STEPS] == \
+        [(s["name"], s["steps"]) for s in reference_run.meta["stages"] if s["name"] in EXPECTED_STEPS]
+    snaps, start = [(0, "initial")], 0
+    for rep in got:
+        end = start + rep["steps"]
+        snaps += [(s, "periodic") for s in (3, 11, 40, 47, 200) if start < s <= end]
+        snaps.append((end, f"end of {rep['name']}"))
+        start = end
+    assert list(zip(run.snapshots.step, run.snapshots.label)) == snaps
+    assert sum(label == "periodic" for _, label in snaps) == 4
+    # the schedule changes nothing in the motion: the series and the shared snapshots are the snapshot_every
+    # run's (bit for bit on the reference, whose chunks end at other steps)
+    if engine == "reference":
+        assert run.series.equals(reference_run.series)
+        ref_snaps = reference_run.snapshots.set_index("step")
+        for k, st in zip(run.snapshots.snapshot, run.snapshots.step):
+            if st in ref_snaps.index:
+                kr = ref_snaps.loc[[st], "snapshot"].iloc[0]
+                a, b = run.snapshot(int(k))[0], reference_run.snapshot(int(kr))[0]
+                assert a.drop(columns="snapshot").equals(b.drop(columns="snapshot"))
 
 
 @pytest.mark.parametrize("engine", ENGINE_NAMES)

@@ -51,11 +51,10 @@ import os
 import shutil
 from pathlib import Path
 
-from reference_dem import effects
 from reference_dem.errors import CaseError, EngineMissingError
 
-from ..external import ExternalAdapter, Profile
-from .deck import HUGE_TARGET, STRIP_DIAMETERS, deck, mesh_axis, start_state
+from ..external import ExternalAdapter, Profile, off_axis
+from .deck import AXIS_ALIGNED, HUGE_TARGET, STRIP_DIAMETERS, deck, start_state
 from .reader import VERSION_PREFIX, read_liggghts
 
 __all__ = ["HUGE_TARGET", "STRIP_DIAMETERS", "LiggghtsAdapter", "LiggghtsProfile", "deck", "read_liggghts",
@@ -102,19 +101,39 @@ class LiggghtsAdapter(ExternalAdapter):
     unsupported_stage_options = {
         "walls.servo.target_scale": "LIGGGHTS' servo gain is relative to its target (v = vel_max kp (F_t - |F|)/F_t), "
                                     "so a target that changes during the run cannot keep the gain G of C11"}
+    wall_geometry = "axis-aligned lines (STL mesh strips spanning the box), moving along their normal only"
+    engine_options = {**ExternalAdapter.engine_options, "np": "MPI ranks: mpirun -np N (default 1: serial)"}
+    mpi = ("np", "mpirun")
+
+    def _branch_cases(self, case):
+        """The cases LIGGGHTS runs of a case with branches: each branch (the main stages are the reference's,
+        ExternalAdapter.run); None for a case it runs whole."""
+        if not (case.branches and self.prepare_with_reference):
+            return None
+        from reference_dem.case import branch_case, state_of_case
+        return {b.name: branch_case(case, b, state_of_case(case)) for b in case.branches}
+
+    def refusals(self, case) -> list[tuple[str, str]]:
+        """Every reason of ``ExternalAdapter.refusals``, for each branch of a case with branches (the branches
+        that share a reason are named together)."""
+        branches = self._branch_cases(case)
+        if branches is None:
+            return super().refusals(case)
+        where: dict[tuple[str, str], list[str]] = {}
+        for name, bc in branches.items():
+            for reason in self.refusals(bc):
+                where.setdefault(reason, []).append(name)
+        return [(f"{what} (branch {', '.join(names)})", why) for (what, why), names in where.items()]
 
     def check(self, case) -> None:
-        if case.branches and self.prepare_with_reference:
-            # the main stages are the reference's (ExternalAdapter.run); LIGGGHTS runs each branch
-            from reference_dem.case import branch_case, state_of_case
-            for b in case.branches:
-                self.check(branch_case(case, b, state_of_case(case)))
-            return
-        # the effects' own declarations for LIGGGHTS (reference_dem/effects/*.py, SPEC.engines["liggghts"]), all at once
-        effects.check_engine(case, self.name)
-        super().check(case)
-        for w in case.walls:
-            mesh_axis(w)
+        # the effects' own declarations for LIGGGHTS (reference_dem/effects/*.py, SPEC.engines["liggghts"]), the
+        # stage options, the walls, all at once (ExternalAdapter.check), for each branch LIGGGHTS runs
+        branches = self._branch_cases(case)
+        for bc in branches.values() if branches is not None else [case]:
+            super().check(bc)
+
+    def wall_refusals(self, case) -> list[tuple[str, str]]:
+        return off_axis(case.walls, AXIS_ALIGNED)
 
     def stage_refusals(self, case) -> list[tuple[str, str]]:
         """Wall motions LIGGGHTS' meshes cannot follow, every one of them (ExternalAdapter.check names all)."""

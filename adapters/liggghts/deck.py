@@ -8,14 +8,19 @@ import numpy as np
 
 from reference_dem.stages import plan_stages
 
-from ..external import fmt as _f, wall_axis
+from ..external import PROGRESS_TAG, fmt as _f, wall_axis
+
+PROGRESS_LINES = 100           # progress lines per stage, about (crossdem's display; none is read back)
 
 HUGE_TARGET = 2.0 ** 996     # servo target of a wall moving at a prescribed speed (|F| is lost against it)
 STRIP_DIAMETERS = 3.0        # strip length in disc diameters (long triangles trip an assertion, see the notes)
 
 
+AXIS_ALIGNED = "LIGGGHTS mesh walls here are axis-aligned strips spanning the box"
+
+
 def mesh_axis(wall) -> tuple[int, int]:
-    return wall_axis(wall, "liggghts", "LIGGGHTS mesh walls here are axis-aligned strips spanning the box")
+    return wall_axis(wall, "liggghts", AXIS_ALIGNED)
 
 
 def contact_params(case):
@@ -322,6 +327,16 @@ def _criteria(case, st, k_stage: int) -> str:
     return "&&".join(terms) if terms else "0"
 
 
+def _snapshot_at(steps, total: int) -> list[str]:
+    """Equal-style variables for snapshots at the listed run steps (sorted): ``tosnap``, the steps to the next
+    one (after the last: more than the stage can run), and ``snapdue``, 1 at one of them."""
+    terms = [f"(v_stepnow<{steps[0]})*({steps[0]}-v_stepnow)"]
+    terms += [f"((v_stepnow>={a})&&(v_stepnow<{b}))*({b}-v_stepnow)" for a, b in zip(steps, steps[1:])]
+    terms.append(f"(v_stepnow>={steps[-1]})*{total + 1}")
+    return [f"variable tosnap equal {'+'.join(terms)}",
+            f"variable snapdue equal {'+'.join(f'(v_stepnow=={s})' for s in steps)}"]
+
+
 def deck(case) -> dict[str, str]:
     """All input files of a case: {file name: text}. Deterministic; one block per listed effect."""
     e = case.effects
@@ -495,6 +510,7 @@ def deck(case) -> dict[str, str]:
         L.append(series_cmd)
     L += ["variable snapcode equal 0"] + S + [""]
     plans = plan_stages(case)           # the schedule (reference_dem.stages): steps, check points, on_timeout
+    reach = 0
     for plan in plans:
         k, st, total = plan.index, plan.stage, plan.steps
         L.append(f"# ---- stage {k} '{st.name}': at most {total} steps"
@@ -508,6 +524,10 @@ def deck(case) -> dict[str, str]:
         if case.specimen:
             L.append("variable H0 equal ${H}")
         L.append("variable dn equal v_stepnow-v_s0")
+        # progress for crossdem's display (adapters/external.py ProgressRelay): stage, steps done, of at most,
+        # run step (and at the end whether the criteria were met); on the screen only, no file reads it
+        progress = f'print "{PROGRESS_TAG} {k} ${{dn}} {total} ${{stepnow}}'
+        L.append(progress + '"')
         parts = ["toend"]
         L.append(f"variable toend equal {total}-v_dn")
         if st.until:
@@ -516,10 +536,15 @@ def deck(case) -> dict[str, str]:
             L.append(f"variable tocheck equal {c}-(v_dn%{c})")
             L.append(f"variable crit equal {_criteria(case, st, k)}")
             L.append(f"variable checkok equal ((v_dn%{c})==0)&&v_crit")
+        reach += total                  # the furthest run step this stage can reach
+        at = [s for s in plan.snapshot_steps if s <= reach]     # [output] snapshot_times as run steps
         if sn:
             parts.append("tosnap")
             L.append(f"variable tosnap equal {sn}-(v_stepnow%{sn})")
             L.append(f"variable snapdue equal (v_stepnow%{sn})==0")
+        elif at:
+            parts.append("tosnap")
+            L += _snapshot_at(at, total)
         if se != 1:
             parts.append("toseries")
             L.append(f"variable toseries equal {se}-(v_stepnow%{se})")
@@ -533,10 +558,18 @@ def deck(case) -> dict[str, str]:
                 name = "chunk" if i == len(parts) - 2 else f"near{i}"
                 L.append(f"variable {name} equal ({prev}<v_{q})*{prev}+({prev}>=v_{q})*v_{q}")
                 prev = f"v_{name}"
-            L += [f"label loop_{k}", "run ${chunk} pre no post no"]
+            # a progress line about every PROGRESS_LINES-th of the stage, at chunk ends that fall on a multiple
+            # of a cadence the chunks already stop at (a print after every chunk cost up to 50 % of the run)
+            base, var = ((st.check_every, "dn") if st.until else (se, "stepnow") if se != 1 else
+                         (sn, "stepnow") if sn else (None, None))
+            if base:
+                every = base * max(1, round(total / (base * PROGRESS_LINES)))
+                L.append(f"variable progdue equal (v_{var}%{every})==0")
+            L += [f"label loop_{k}", "run ${chunk} pre no post no",
+                  f"if \"${{progdue}} > 0\" then '{progress}\"'" if base else progress + '"']
             if se != 1:
                 L.append(f'if "${{seriesdue}} > 0" then "{series_cmd}"')
-            if sn:
+            if sn or at:
                 L.append('if "${snapdue} > 0" then "variable snapcode equal 1" ' + snapshot_if)
             if st.until:
                 L.append(f'if "${{checkok}} > 0" then "variable reason equal 1" "jump SELF end_{k}"')
@@ -546,6 +579,7 @@ def deck(case) -> dict[str, str]:
             L += [f'if "${{seriesdue}} == 0" then "{series_cmd}"']
         L += ["variable snapcode equal 2"] + S
         L.append(f'print "{k},${{stepnow}},${{reason}}" append lig_stages.csv screen no')
+        L.append(progress + ' ${reason}"')
         if plan.fails_on_timeout:
             L.append('if "${reason} == 0" then "jump SELF stages_failed"   # on_timeout = fail: no further stage')
         L.append("")

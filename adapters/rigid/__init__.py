@@ -126,23 +126,36 @@ class PymunkAdapter(ExternalAdapter):
     rigid_limit = True
     not_represented = NOT_REPRESENTED
     rigid_independent = RIGID_INDEPENDENT
+    engine_options = {"protocol": ExternalAdapter.engine_options["protocol"],
+                      "iterations": f"solver iterations per step (default {DEFAULT_ITERATIONS})",
+                      "restitution": "pair restitution e in [0, 1] (default 0: plastic impacts)",
+                      "overlaps": "'frozen' (default: the prepared overlaps stay) or 'relax' (pushed out by pymunk's "
+                                  "position correction)",
+                      "relax_time_s": "the time constant of the 'relax' position correction, in s (default 0.01)",
+                      "servo": "'implicit' (default: backward Euler of C11) or 'explicit' (as the reference)",
+                      "series_force": "'mean' (default: wall forces averaged since the previous row) or 'step'"}
 
-    def check(self, case, scope: str = "specimen") -> None:
+    @staticmethod
+    def _scope_refusals(case, scope: str) -> list[tuple[str, str]]:
         if scope not in ("specimen", "any"):
             from reference_dem.errors import CaseError
             raise CaseError("pymunk scope", scope, "'specimen' or 'any'")
-        more = []
         if scope == "specimen" and case.specimen is None:
-            more.append((
+            return [(
                 "a case without [specimen]",
                 "pymunk is the rigid-contact limit (no Kn, Kt, dashpots); the outputs of a case without a specimen "
                 "(overlaps, contact durations, the restitution of the spring-dashpot, a resting overlap m g / Kn) "
                 "are stiffness-specific. Specimen cases run as the rigid limit; compare them on "
-                + ", ".join(RIGID_INDEPENDENT)))
-        # the effects' own declarations for pymunk (reference_dem/effects/*.py, SPEC.engines["pymunk"]), and the
-        # missing specimen, all named at once
-        effects.check_engine(case, self.name, more)
-        super().check(case)
+                + ", ".join(RIGID_INDEPENDENT))]
+        return []
+
+    def refusals(self, case, scope: str = "specimen") -> list[tuple[str, str]]:
+        return super().refusals(case) + self._scope_refusals(case, scope)
+
+    def check(self, case, scope: str = "specimen") -> None:
+        # the effects' own declarations for pymunk (reference_dem/effects/*.py, SPEC.engines["pymunk"]), the stage
+        # options and the missing specimen, all named at once
+        effects.check_engine(case, self.name, self.own_refusals(case) + self._scope_refusals(case, scope))
 
     def profile(self, **_) -> InProcessProfile:
         return InProcessProfile()

@@ -19,8 +19,8 @@ from typing import Callable
 from reference_dem.errors import (CaseError, CrossdemError, EngineFailedError, EngineMissingError, ResultError,
                                   TimeStepError, UnsupportedEffectError)
 from reference_dem.fileio import read_json
-from reference_dem.progress import Progress
 
+from ..progress import RunLine
 from .verdict import Attempt
 
 # In-process reference runs get this much address space beyond what the process already uses, so
@@ -49,25 +49,20 @@ def memory_cap(extra_bytes: int = MEMORY_CAP_BYTES):
         resource.setrlimit(resource.RLIMIT_AS, old)
 
 
-class StepProgress(Progress):
-    """Progress of an in-process run, written at most once a second; ``hooks`` are called with the
-    Simulation after each chunk (a check uses one to inject a NaN into a running case)."""
+class StepProgress(RunLine):
+    """The progress line of one attempt (``crossdem.progress.RunLine``, labelled and indented: on a
+    terminal only, at most once a second); ``hooks`` are called with the engine after each chunk (a
+    check uses one to inject a NaN into a running reference case)."""
 
     def __init__(self, label: str, stream, every: float = 1.0, quiet: bool = False):
-        self.label, self.stream, self.every, self.quiet = label, stream, every, quiet
-        self.last = time.perf_counter()
+        super().__init__(stream, quiet=quiet, every=every, prefix=f"    {label} ")
+        self.label = label
         self.hooks: list[Callable] = []
 
     def step(self, sim, stage, done, total):
         for h in self.hooks:
             h(sim)
-        now = time.perf_counter()
-        if self.quiet or now - self.last < self.every:
-            return
-        self.last = now
-        pct = 100.0 * done / max(total, 1)
-        self.stream.write(f"    {self.label} [{stage.name}] step {done}/{total} ({pct:.0f} %)\n")
-        self.stream.flush()
+        super().step(sim, stage, done, total)
 
 
 class Context:
@@ -136,6 +131,7 @@ class Context:
             status, msg, err = "crashed", f"{type(e).__name__}: {e}", e
             msg += " | " + " / ".join(traceback.format_exception(e)[-3:-1]).replace("\n", " ")[:400]
             _release(e)
+        progress.close()                            # a line left open by a run that stopped mid-stage
         att = Attempt(status, msg, err, run_dir, wall_s=time.perf_counter() - t0, written=run_dir.exists())
         meta_path = run_dir / "meta.json"
         if meta_path.exists():

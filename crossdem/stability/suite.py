@@ -13,6 +13,7 @@ import tomllib
 import traceback
 from pathlib import Path
 
+from ..progress import Batch
 from .checks import CHECKS
 from .context import Context
 from .table import write_table
@@ -61,25 +62,22 @@ def run_suite(out: Path, cases: list[Path], engines: list[str] | None = None, st
     out.mkdir(parents=True, exist_ok=True)
     cells = [(path, eng) for path in cases for eng in engines]
     total = len(cells)
-    t_all = time.perf_counter()
+    batch = Batch(total, stream, quiet=quiet)      # [k/total], elapsed, what is left: on a terminal only
     lock = threading.Lock()
     done: dict[tuple[str, str], Verdict] = {}
 
-    def one(path, eng):
-        if not quiet:
-            with lock:
-                stream.write(f"[{len(done)}/{total} done] {path.stem} on {eng} ...\n")
-                stream.flush()
+    def one(path, eng, live=True):
+        item = batch.start(f"{path.stem} on {eng}", live=False)     # the attempts draw their own lines
         t0 = time.perf_counter()
-        v = run_one(path, eng, out / "runs" / path.stem / eng, stream=stream, quiet=quiet,
+        v = run_one(path, eng, out / "runs" / path.stem / eng, stream=stream, quiet=quiet or not live,
                     max_stage_steps=max_stage_steps)
         v.wall_s = time.perf_counter() - t0
+        item.finish()
         with lock:
             done[(path.stem, eng)] = v
             if not quiet:
                 stream.write(f"[{len(done)}/{total}] {path.stem} on {eng}: {v.outcome} ({v.mark()}) in "
-                             f"{v.wall_s:.1f} s (total {time.perf_counter() - t_all:.0f} s): "
-                             f"{short(v.summary, 160)}\n")
+                             f"{v.wall_s:.1f} s ({batch.timing()}): {short(v.summary, 160)}\n")
                 stream.flush()
 
     for path, eng in cells:
@@ -87,8 +85,8 @@ def run_suite(out: Path, cases: list[Path], engines: list[str] | None = None, st
             one(path, eng)
     rest = [(p_, e_) for p_, e_ in cells if e_ != "reference"]
     if jobs > 1 and len(rest) > 1:
-        with ThreadPoolExecutor(max_workers=jobs) as pool:
-            for f in [pool.submit(one, p_, e_) for p_, e_ in rest]:
+        with ThreadPoolExecutor(max_workers=jobs) as pool:       # no live lines from concurrent runs
+            for f in [pool.submit(one, p_, e_, False) for p_, e_ in rest]:
                 f.result()
     else:
         for p_, e_ in rest:

@@ -11,8 +11,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +21,8 @@ from reference_dem.errors import CrossdemError, TimeStepError, UnsupportedEffect
 from reference_dem.fileio import atomic_json, read_json, temp_path
 from reference_dem.progress import Progress
 from reference_dem.timestep import critical_step
+
+from ..progress import Batch
 
 from .analysis import lateral_force_error, measure_point
 from .plan import FORMAT, Plan, Point, Prep, apply_overrides, canon, sha
@@ -147,25 +147,21 @@ def point_done(plan: Plan, p: Point, out: Path) -> dict | None:
 
 
 class RunProgress(Progress):
-    """Relays the engine's progress to the sweep's callback (and a line on stderr every few seconds)."""
+    """Relays the engine's progress to the sweep's callback and to the point's line (``crossdem.progress``)."""
 
-    def __init__(self, label, callback=None, quiet=False, every=3.0):
-        self.label, self.callback, self.quiet, self.every = label, callback, quiet, every
-        self.t0 = self.last = time.perf_counter()
+    def __init__(self, label, line: Progress, callback=None):
+        self.label, self.line, self.callback = label, line, callback
 
     def step(self, sim, stage, done, total):
         if self.callback is not None:
             self.callback({"event": "step", "point": self.label, "stage": stage.name, "done": done, "total": total})
-        now = time.perf_counter()
-        if not self.quiet and now - self.last > self.every:
-            self.last = now
-            sys.stderr.write(f"\r    {self.label} [{stage.name}] {100.0 * done / max(total, 1):5.1f} % of the "
-                             f"duration limit, {now - self.t0:6.1f} s ")
-            sys.stderr.flush()
+        self.line.step(sim, stage, done, total)
+
+    def warn(self, message):
+        self.line.warn(message)
 
     def stage_done(self, sim, stage, reason):
-        if not self.quiet and time.perf_counter() - self.t0 > self.every:
-            sys.stderr.write("\n")
+        self.line.stage_done(sim, stage, reason)
 
 
 def same_case(d: Path, case) -> bool:
@@ -198,10 +194,8 @@ def execute_point(plan: Plan, p: Point, out: Path, progress=None, force_dt: bool
         pass                                              # the run completed, only its result was not written
     else:
         try:
-            kw = dict(command=["crossdem", "sweep"], case_text=dump_toml(case.raw), force_dt=force_dt)
-            if p.engine == "reference":
-                kw["progress"] = progress
-            adapter.run(case, d, **kw, **p.options)
+            adapter.run(case, d, command=["crossdem", "sweep"], case_text=dump_toml(case.raw), force_dt=force_dt,
+                        progress=progress, **p.options)
         except CrossdemError as e:
             return dict(fail, status="failed", error=str(e).splitlines()[0][:300])
     res = point_result(plan, p, out, spec)
@@ -220,9 +214,10 @@ def run_sweep(plan: Plan, out: Path, log=print, callback=None, quiet: bool = Fal
     log(f"sweep {plan.case_name}.{plan.branch}: {n} points ({len(done)} already finished), "
         f"axes {', '.join(plan.settings['axes'])}; results in {out}")
     results: list = [None] * n
+    batch = Batch(n, quiet=quiet)          # [k/n], elapsed, what is left; on a terminal only
     for i, r in done.items():
         results[i] = r
-    t0 = time.perf_counter()
+        batch.skip()
     ran = 0
     preps_ok: dict[str, bool] = {}
     for i, p in enumerate(plan.points):
@@ -231,7 +226,8 @@ def run_sweep(plan: Plan, out: Path, log=print, callback=None, quiet: bool = Fal
         if callback is not None:
             callback({"event": "point", "index": i, "total": n, "axis": p.axis, "engine": p.engine,
                       "label": p.label})
-        prog = RunProgress(f"{p.axis}/{p.engine}/{p.label}", callback, quiet)
+        item = batch.start(f"{p.axis} {p.engine} {p.label}")
+        prog = RunProgress(f"{p.axis}/{p.engine}/{p.label}", item, callback)
         if p.prep and p.prep not in preps_ok:
             try:
                 run_prep(plan, plan.preps[p.prep], out, log, progress=prog)
@@ -244,13 +240,12 @@ def run_sweep(plan: Plan, out: Path, log=print, callback=None, quiet: bool = Fal
                    "status": "failed", "error": f"preparation {p.prep} failed"}
         else:
             res = execute_point(plan, p, out, progress=prog, force_dt=force_dt)
+        item.finish()
         ran += 1
         results[i] = res
-        el = time.perf_counter() - t0
-        left = sum(r is None for r in results)
         msg = f"{res.get('wall_time_s', float('nan')):.2f} s" if res["status"] == "complete" else \
             f"{res['status'].upper()}: {res.get('error', '')[:160]}"
-        log(f"[{n - left}/{n}] {p.axis} {p.engine} {p.label}: {msg}  ({el:.0f} s elapsed, {left} to go)")
+        log(f"{batch.counter()} {p.axis} {p.engine} {p.label}: {msg}  ({batch.timing()})")
         if callback is not None:
             callback({"event": "done", "index": i, "total": n, "axis": p.axis, "engine": p.engine,
                       "label": p.label, "status": res["status"]})

@@ -53,9 +53,11 @@ STAGES = [
 AXIAL = None
 SERIES_EVERY = 10
 SNAPSHOT_EVERY = 100
+SNAPSHOT_STEPS = frozenset([])   # [output] snapshot_times as run steps
 
 
 import csv as _csv
+import time as _time
 OUT = {k: open('yade_%s.csv' % k, 'w', newline='') for k in ('series', 'snapshots', 'bodies', 'contacts', 'stages')}
 W = {k: _csv.writer(f) for k, f in OUT.items()}
 W['series'].writerow(['iter', 't', 'stage'] + ['w%d_%s' % (k, c) for k in range(NW) for c in ('x', 'y', 'fx', 'fy')]
@@ -66,8 +68,16 @@ W['bodies'].writerow(['snapshot', 'id', 'x', 'y', 'r', 'vx_half', 'vy_half', 'wz
 W['contacts'].writerow(['snapshot', 'id1', 'id2', 'nx', 'ny', 'pen', 'fnx', 'fny', 'fsx', 'fsy', 'visc_x', 'visc_y'])
 W['stages'].writerow(['stage', 'iter', 'met'])
 TOTAL_STEPS = sum(s['steps'] for s in STAGES)
-S = dict(stage=0, start=0, snap=0, done=False, h0=None)
+S = dict(stage=0, start=0, snap=0, done=False, h0=None, shown=0.0)
 R = lambda x: repr(float(x))
+
+
+def report_progress(done, it, met=None):
+    # for crossdem's progress display (adapters/external.py ProgressRelay): stage, steps done of at most
+    # the stage's, run step, and at the stage's end whether its criteria were met
+    S['shown'] = _time.time()
+    print('crossdem-progress %d %d %d %d%s' % (S['stage'], done, STAGES[S['stage']]['steps'], it,
+                                               '' if met is None else ' %d' % met), flush=True)
 
 
 def span(a, b):
@@ -155,6 +165,7 @@ def snapshot(it, label):
 def start_stage(k):
     S['stage'], S['start'] = k, O.iter
     S['h0'] = span(AXIAL[0], AXIAL[1]) if AXIAL else None
+    report_progress(0, O.iter)
 
 
 def criteria(st):
@@ -190,12 +201,13 @@ def control():
     if it > 0:
         if done > 0 and it % SERIES_EVERY == 0:
             series_row(it)
-        if SNAPSHOT_EVERY and done > 0 and it % SNAPSHOT_EVERY == 0:
+        if done > 0 and ((SNAPSHOT_EVERY and it % SNAPSHOT_EVERY == 0) or it in SNAPSHOT_STEPS):
             snapshot(it, 'periodic')
         met = bool(st['until']) and done > 0 and done % st['check_every'] == 0 and criteria(st)
         ended = met or done >= st['steps']
     if ended:
         W['stages'].writerow([S['stage'], it, int(met)])
+        report_progress(done, it, int(met))
         if st['fail'] and not met:      # on_timeout = 'fail' (criteria not met): the run ends here, the reader fails it
             S['done'] = True
             O.pause()
@@ -209,6 +221,8 @@ def control():
             return
         start_stage(S['stage'] + 1)
         st = STAGES[S['stage']]
+    elif _time.time() - S['shown'] >= 1.0:      # at most once a second of wall time
+        report_progress(done, it)
     apply_motions(st)
 
 
