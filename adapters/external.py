@@ -317,7 +317,7 @@ class ExternalAdapter(Adapter):
         self.check(case)
         out = Path(out_dir)
         if not case.branches:
-            return {case.name: self.run_one(case, out, command, case_text, progress, **options)}
+            return {case.name: self.run_one(case, out, command, case_text, progress=progress, **options)}
         metas = {}
         saved = [st for st in case.stages if st.save_state][-1]
         state_path = out / "initial_state.json"
@@ -327,7 +327,7 @@ class ExternalAdapter(Adapter):
         elif protocol == "engine":
             raw = {k: v for k, v in dict(case.raw).items() if k not in ("branches", "compare")}
             prep = case_from_dict(json.loads(json.dumps(raw, default=list)), source=case.source)
-            metas["prepare"] = self.run_one(prep, out / "prepare", command, dump_toml(prep.raw), progress,
+            metas["prepare"] = self.run_one(prep, out / "prepare", command, dump_toml(prep.raw), progress=progress,
                                             **options)
             state = state_from_run(out / "prepare", saved.name)
             tmp = out / "initial_state.json.tmp"
@@ -338,7 +338,7 @@ class ExternalAdapter(Adapter):
         state = read_state(state_path)
         for b in case.branches:
             bc = branch_case(case, b, state, state_path=state_path.resolve())
-            metas[b.name] = self.run_one(bc, out / b.name, command, dump_toml(bc.raw), progress, **options)
+            metas[b.name] = self.run_one(bc, out / b.name, command, dump_toml(bc.raw), progress=progress, **options)
         return metas
 
 

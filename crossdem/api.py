@@ -1,6 +1,6 @@
 """The Python API: build a case, run it on any engine, load its results as DataFrames, compare engines.
 
-    from crossdem import case_from_dict, case_from_toml, load_case, with_overrides, run, load_run, compare
+    from crossdem import case_from_dict, case_from_toml, load_case, with_overrides, run, load_run, compare_engines
 
 Thin wrappers over the loader (``reference_dem.case``), the adapters (``adapters``), the result format
 (``reference_dem.results``) and the comparison (``crossdem.compare``), with the checks ``crossdem run``
@@ -20,7 +20,7 @@ from reference_dem.case import Case, apply_override, case_from_dict, dump_toml, 
 from reference_dem.errors import CaseError
 from reference_dem.results import RunResult, load_run
 
-__all__ = ["Case", "RunResult", "case_from_dict", "case_from_toml", "compare", "engine_ready", "load_case",
+__all__ = ["Case", "RunResult", "case_from_dict", "case_from_toml", "compare_engines", "engine_ready", "load_case",
            "load_run", "run", "run_directories", "with_overrides"]
 
 
@@ -85,7 +85,7 @@ def run(case: Case, engine: str = "reference", out=None, *, options: Mapping | N
     return {name: load_run(d) for name, d in run_directories(case, out, metas).items()}
 
 
-def compare(case: Case, engines=("reference", "liggghts"), out=None, *, overrides=(), cases_dir="cases",
+def compare_engines(case: Case, engines=("reference", "liggghts"), out=None, *, overrides=(), cases_dir="cases",
             quiet: bool = True):
     """``crossdem compare`` from Python: run ``case`` (a biaxial case with branches and a [specimen]) on each
     engine (the first is the reference of the pairs; finished runs are reused), judge them with the case's

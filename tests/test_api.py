@@ -86,3 +86,13 @@ def test_run_refuses_before_writing_anything(tmp_path):
     with pytest.raises(CaseError, match="did you mean 'liggghts'"):
         crossdem.run(crossdem.load_case(IMPACT), "ligghts", tmp_path / "lig")
     assert not (tmp_path / "lig").exists()
+
+
+def test_api_names_survive_the_import_of_the_submodules():
+    """``crossdem.compare`` is a module; the API's function has another name, so importing the module
+    (as the CLI and the tests do) never replaces a function of the API."""
+    import crossdem
+    import crossdem.compare  # noqa: F401
+    import crossdem.sweep  # noqa: F401
+    for name in crossdem.__all__:
+        assert not isinstance(getattr(crossdem, name), type(crossdem)), name

@@ -191,7 +191,8 @@ class PymunkAdapter(ExternalAdapter):
         self.check(case, scope)
         self._options(**options)
         if not case.branches:
-            return {case.name: self.run_one(case, out_dir, command, case_text, scope=scope, **options)}
+            return {case.name: self.run_one(case, out_dir, command, case_text, scope=scope, progress=progress,
+                                            **options)}
         return super().run(case, out_dir, force_dt=force_dt, progress=progress, command=command,
                            case_text=case_text, **options)
 
