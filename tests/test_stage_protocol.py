@@ -75,9 +75,7 @@ def _case(stages, **kw):
 def _adapter(engine):
     if engine in ("yade", "liggghts"):
         require(engine)
-    if engine == "pymunk":
-        pytest.importorskip("pymunk")
-    return get_adapter(engine)
+    return get_adapter(engine)           # pymunk is a project dependency: never skipped
 
 
 @pytest.fixture(scope="module")
