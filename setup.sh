@@ -9,7 +9,8 @@ SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
 export DEBIAN_FRONTEND=noninteractive
 if command -v apt-get >/dev/null 2>&1; then
   $SUDO apt-get update -q
-  $SUDO apt-get install -y -q --no-install-recommends python3 python3-venv python3-pip yade liggghts openmpi-bin chromium
+  $SUDO apt-get install -y -q --no-install-recommends python3 python3-venv python3-pip yade liggghts openmpi-bin chromium \
+    paraview python3-paraview xvfb xauth
 fi
 [ -x .venv/bin/python ] || python3 -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip

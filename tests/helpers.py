@@ -11,11 +11,12 @@ import pytest
 ATOL_ROUNDOFF = 1e-15
 
 
-def require(executable: str) -> str:
-    """The path of ``executable``; skip the test when it is absent (fail under CI=true)."""
+def require(executable: str, package: str | None = None) -> str:
+    """The path of ``executable``; skip the test when it is absent (fail under CI=true). ``package``: the
+    Debian package that brings it (default: the executable's name up to its first '-')."""
     path = shutil.which(executable)
     if path is None:
-        msg = f"'{executable}' is not installed (apt-get install {executable.split('-')[0]})"
+        msg = f"'{executable}' is not installed (apt-get install {package or executable.split('-')[0]})"
         if os.environ.get("CI") == "true":
             pytest.fail(f"CI=true: {msg}; the CI set-up must install it")
         pytest.skip(msg)

@@ -292,15 +292,13 @@ def test_the_pvpython_script_is_written_and_is_python(tmp_path):
 
 
 def test_pvpython_renders_fig4_from_the_pvd(box, tmp_path):
-    """Only where ParaView is installed (Debian's paraview package; not part of the CI set-up)."""
-    pvpython = shutil.which("pvpython")
-    if pvpython is None:
-        pytest.skip("pvpython is not installed (apt-get install paraview)")
+    """ParaView itself opens the run's .pvd and draws Fig. 4 (Debian's paraview and python3-paraview, which
+    setup.sh installs; skipped on a developer machine without them, a failure under CI=true)."""
+    pvpython = require("pvpython", "python3-paraview")
     script, png = tmp_path / "fig4.py", tmp_path / "fig4.png"
     assert main(["vtk", "--pvpython-script", str(script)]) == 0
-    xvfb = [] if os.environ.get("DISPLAY") else [shutil.which("xvfb-run"), "-a"]   # Debian's build renders via X
-    if None in xvfb:
-        pytest.skip("no DISPLAY and no xvfb-run (apt-get install xvfb)")
+    # Debian's build renders through X even off screen: without a display, under xvfb-run
+    xvfb = [] if os.environ.get("DISPLAY") else [require("xvfb-run", "xvfb"), "-a"]
     p = subprocess.run([*xvfb, pvpython, "--force-offscreen-rendering", str(script), str(box / "run.pvd"),
                         "--png", str(png), "--time", "0.01"], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout + p.stderr
