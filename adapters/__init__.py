@@ -5,7 +5,8 @@ represent; ``check(case)`` refuses the others before anything is written, ``refu
 every reason. ``capabilities(name)`` is what an engine offers (``crossdem engines``), read from the
 declarations only: the effects' ``SPEC.engines`` (evaluated on small probe cases, so that the
 option-level refusals are the declared ones), ``unsupported_stage_options``, and the adapter's
-``wall_geometry``, ``engine_options``, ``precisions`` and ``mpi``.
+``wall_geometry``, ``engine_options``, ``precisions`` and ``mpi``. ``run_into(engine, case, out)`` is the one
+way a command runs a case into a run directory (lock, staging directory, swap: ``reference_dem.rundir``).
 """
 from __future__ import annotations
 
@@ -32,15 +33,47 @@ def get_adapter(name: str) -> Adapter:
     return ENGINES[name]()
 
 
+def run_into(engine, case, out, *, then=None, command=None, progress=None, **kw) -> dict:
+    """Run ``case`` (with its branches) on ``engine`` (a name of ``ENGINES`` or an adapter) into the run
+    directory ``out``: the one way every command does it. Under ``out``'s lock (a second writer is refused,
+    ``reference_dem.rundir.RunLockedError``), into a staging directory beside it that replaces ``out`` whole
+    at the end, complete, failed or interrupted (``reference_dem.rundir.run_in``). ``kw``: the adapter's
+    ``run`` keywords (force_dt, case_text, engine options); ``then(staging, metas)``: more files into the run
+    before the swap (reports). Returns {run name: meta}."""
+    from reference_dem.estimate import check_estimate
+    from reference_dem.rundir import run_in
+    adapter = get_adapter(engine) if isinstance(engine, str) else engine
+    # the engine options among kw (the rest are run's own keywords): known names, and the estimate, before
+    # anything is written, for every caller (api.engine_ready makes the same checks for crossdem run)
+    check_engine_options(adapter.name, {k: v for k, v in kw.items() if k not in ("force_dt", "case_text")})
+    check_estimate(case, adapter.name, kw.get("force_dt", False))
+    warn = getattr(progress, "warn", None)
+    return run_in(out, lambda staging: adapter.run(case, staging, command=command, progress=progress, **kw),
+                  command=command, then=then, warn=warn)
+
+
 def check_engine_options(name: str, options: dict) -> dict:
     """``options`` if every name is one of the engine's declared ``engine_options``; otherwise a CaseError naming
-    the unknown one, the closest and all valid names (the values are checked by the engine's profile)."""
+    the unknown one, the closest and all valid names. The values of the options every external engine shares
+    are checked here (``protocol``: 'reference' or 'engine', also for a case without branches, where it changes
+    nothing; ``timeout_s``: a positive number of seconds); the others by the engine's profile."""
+    import math
     from reference_dem.errors import CaseError
     from reference_dem.tables import unknown
     valid = get_adapter(name).engine_options
     for k, v in options.items():
         if k not in valid:
             raise CaseError(f"--engine-opt {k}", v, unknown(f"{name} engine option", k, valid))
+    if "protocol" in options and options["protocol"] not in ("reference", "engine"):
+        raise CaseError("--engine-opt protocol", options["protocol"], unknown("protocol", options["protocol"],
+                                                                              ("reference", "engine")))
+    if "timeout_s" in options:
+        try:
+            t = float(options["timeout_s"])
+        except (TypeError, ValueError):
+            t = math.nan
+        if not (t > 0 and math.isfinite(t)):
+            raise CaseError("--engine-opt timeout_s", options["timeout_s"], "a positive number of seconds")
     return options
 
 

@@ -6,8 +6,13 @@ A run directory of an external engine holds the common result files plus ``engin
 generated input, the engine's raw output, ``stdout.txt`` and ``stderr.txt``. ``meta.json`` is
 'running' while the engine runs and becomes 'complete' only after the reader succeeded; any
 failure marks it 'failed' with the command, exit code and stderr tail (an interrupt: 'interrupted').
-The engine runs in its own process group, killed whole on time-out or interrupt; its stdout is read as
-it runs, and the progress lines of the generated input (``PROGRESS_TAG``) feed the run's progress.
+The engine runs in its own session under a small guard process (``GUARD``: it asks the kernel for a
+parent-death signal, prctl PR_SET_PDEATHSIG, and then kills the whole session), so that no engine process
+outlives the harness, not even when the harness is SIGKILLed; the session is killed whole (``kill_group``)
+on time-out, interrupt (SIGINT, SIGTERM: ``reference_dem.rundir``), any error and the engine's own exit.
+Its stdout is read as it runs, and the progress lines of the generated input (``PROGRESS_TAG``) feed the
+run's progress. Version queries are cut at ``Profile.version_timeout_s`` and remembered per executable
+(path, inode, mtime, size).
 """
 from __future__ import annotations
 
@@ -17,14 +22,86 @@ import select
 import shutil
 import signal
 import subprocess
+import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from reference_dem.errors import EngineFailedError, EngineMissingError, ResultError, UnsupportedEffectError
 from reference_dem.fileio import atomic_json
+from reference_dem.rundir import raise_if_interrupted
 
 from .base import Adapter
+
+
+# The guard an engine runs under: PR_SET_PDEATHSIG (SIGTERM when the harness thread that started it dies,
+# SIGKILL of the harness included), then the engine forked into the guard's own session; on SIGTERM the whole
+# session is SIGKILLed (a launcher's children, MPI ranks in groups of their own). The guard exits as the engine
+# did (killed by a signal: by the same signal).
+GUARD = """\
+import ctypes, os, signal, sys
+def stop(*_):
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    for p in os.listdir("/proc"):     # the session, not only the group: MPI ranks get groups of their own
+        try:
+            if p.isdigit() and int(p) != os.getpid() and \\
+                    int(open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()[3]) == os.getpid():
+                os.kill(int(p), signal.SIGKILL)
+        except (OSError, ValueError, IndexError):
+            pass
+    os.killpg(0, signal.SIGKILL)
+signal.signal(signal.SIGTERM, stop)
+ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM), 0, 0, 0)
+if os.getppid() != int(sys.argv[1]):
+    stop()
+pid = os.fork()
+if pid == 0:
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        os.execvp(sys.argv[2], sys.argv[2:])
+    except OSError as e:
+        sys.stderr.write(f"crossdem guard: cannot start {sys.argv[2]}: {e}\\n")
+        os._exit(127)
+code = os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1])
+if code < 0:
+    try:
+        signal.signal(-code, signal.SIG_DFL)
+    except (OSError, ValueError):
+        pass
+    os.kill(os.getpid(), -code)
+    sys.exit(128 - code)
+sys.exit(code)
+"""
+
+
+def guarded(cmd: list[str]) -> list[str]:
+    """``cmd`` under ``GUARD`` (Linux; elsewhere ``cmd`` itself); started in a new session (Popen's
+    ``start_new_session``), the whole session is SIGKILLed when the harness dies."""
+    if not sys.platform.startswith("linux") or not sys.executable:
+        return list(cmd)
+    return [sys.executable, "-I", "-S", "-c", GUARD, str(os.getpid()), *cmd]
+
+
+def parent_death_signal(sig: int = signal.SIGTERM):
+    """A Popen ``preexec_fn`` (Linux; None elsewhere) that has the child get ``sig`` when this process dies
+    (prctl PR_SET_PDEATHSIG), for a child that must stay in the caller's process group (Ctrl-C reaches both)
+    and can handle ``sig`` itself (a crossdem command: its runs end 'interrupted'). Only from a process with
+    no other threads (``preexec_fn``); engines run under ``guarded`` instead."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+    prctl, parent = ctypes.CDLL(None, use_errno=True).prctl, os.getpid()
+
+    def preexec():
+        prctl(1, int(sig), 0, 0, 0)
+        if os.getppid() != parent:      # the parent died before the request: as if it had died after
+            os.kill(os.getpid(), int(sig))
+    return preexec
+
+
+_VERSIONS: dict[tuple, str] = {}
+_VERSIONS_LOCK = threading.Lock()
 
 
 @dataclass
@@ -35,7 +112,7 @@ class Profile:
     prefix: list[str] = field(default_factory=list)
     env: dict = field(default_factory=dict)
     timeout_s: float = 3600.0
-    version_timeout_s: float = 60.0     # the version query's time limit (it never hangs a caller)
+    version_timeout_s: float = 15.0     # the version query's time limit (it never hangs a caller)
 
     def which(self) -> str:
         path = shutil.which(self.executable)
@@ -44,26 +121,46 @@ class Profile:
         return path
 
     def version(self, args=("--version",)) -> str:
+        """The first line the engine prints for ``args``, within ``version_timeout_s``; remembered for this
+        executable (path, inode, mtime, size) and arguments, so a slow or hung query costs once per process."""
         exe = self.which()
         try:
-            p = subprocess.run([exe, *args], capture_output=True, text=True, timeout=self.version_timeout_s,
-                               stdin=subprocess.DEVNULL, env={**os.environ, **self.env})
+            st = os.stat(exe)
+            key = (exe, st.st_ino, st.st_mtime_ns, st.st_size, tuple(args), tuple(sorted(self.env.items())))
+        except OSError:
+            key = None
+        with _VERSIONS_LOCK:
+            if key in _VERSIONS:
+                return _VERSIONS[key]
+        proc = subprocess.Popen(guarded([exe, *args]), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, env={**os.environ, **self.env}, start_new_session=True)
+        try:
+            out, _ = proc.communicate(timeout=self.version_timeout_s)
+            text = out.decode(errors="replace").strip().splitlines()
+            found = text[0].strip() if text else "unknown"
         except subprocess.TimeoutExpired:
-            return "unknown (version query timed out)"
-        text = (p.stdout + p.stderr).strip().splitlines()
-        return text[0].strip() if text else "unknown"
+            found = f"unknown (version query timed out after {self.version_timeout_s:g} s)"
+        finally:
+            kill_group(proc)
+            if proc.stdout is not None:
+                proc.stdout.close()
+        if key is not None:
+            with _VERSIONS_LOCK:
+                _VERSIONS[key] = found
+        return found
 
     def run(self, args: list[str], cwd: Path, on_line=None) -> dict:
         """Run in ``cwd``; stdout/stderr to files there, stdout read as it comes (``on_line(text)`` for each of
-        its lines). The engine runs in its own process group (session): on time-out, on KeyboardInterrupt or
-        any other exception here, and once the engine itself has exited, the whole group is killed, so no
-        engine process (MPI ranks, a launcher's children) outlives the harness. Raises EngineFailedError on
-        exit != 0 or time-out."""
+        its lines). The engine runs under ``GUARD`` in its own process group (session): on time-out, on
+        KeyboardInterrupt (SIGINT, SIGTERM; in a thread other than the main one, the interrupt flag of
+        ``reference_dem.rundir``) or any other exception here, and once the engine itself has exited, the
+        whole group is killed; if the harness dies the guard kills it. So no engine process (MPI ranks, a
+        launcher's children) outlives the harness. Raises EngineFailedError on exit != 0 or time-out."""
         cmd = [*self.prefix, self.which(), *args]
         t0 = time.perf_counter()
         with open(cwd / "stdout.txt", "wb") as out, open(cwd / "stderr.txt", "w") as err:
-            proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL,
-                                    env={**os.environ, **self.env}, start_new_session=True)
+            proc = subprocess.Popen(guarded(cmd), cwd=cwd, stdout=subprocess.PIPE, stderr=err,
+                                    stdin=subprocess.DEVNULL, env={**os.environ, **self.env}, start_new_session=True)
             try:
                 code = _pump(proc, out, on_line, t0 + self.timeout_s)
             finally:
@@ -88,6 +185,7 @@ def _pump(proc: subprocess.Popen, out, on_line, deadline: float) -> int | None:
             if left <= 0:
                 return None
             ready, _, _ = select.select([fd], [], [], min(left, 1.0))
+            raise_if_interrupted()                  # SIGINT / SIGTERM seen by the main thread
             if not ready:
                 if proc.poll() is not None:         # exited, but something of its group holds stdout open
                     kill_group(proc)
@@ -114,12 +212,36 @@ def _pump(proc: subprocess.Popen, out, on_line, deadline: float) -> int | None:
         proc.stdout.close()
 
 
+def session_members(sid: int) -> list[int]:
+    """The processes of session ``sid`` (Linux /proc; empty elsewhere): a process group and the groups its
+    members made (mpirun gives each rank its own)."""
+    found = []
+    try:
+        pids = [int(p) for p in os.listdir("/proc") if p.isdigit()]
+    except OSError:
+        return found
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                if int(f.read().rsplit(")", 1)[1].split()[3]) == sid:
+                    found.append(pid)
+        except (OSError, ValueError, IndexError):
+            continue
+    return found
+
+
 def kill_group(proc: subprocess.Popen) -> None:
-    """SIGKILL the process group of ``proc`` (started with ``start_new_session``) and reap ``proc``."""
+    """SIGKILL the process group of ``proc`` (started with ``start_new_session``), every other process of its
+    session, and reap ``proc``."""
     try:
         os.killpg(proc.pid, signal.SIGKILL)
     except (ProcessLookupError, PermissionError):
         pass
+    for pid in session_members(proc.pid):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
     try:
         proc.wait(timeout=10)
     except subprocess.TimeoutExpired:           # pragma: no cover  (SIGKILL cannot be ignored)
@@ -270,9 +392,11 @@ class ExternalAdapter(Adapter):
         self.check(case)
         prof = self.profile(**options)
         prof.which()                                     # EngineMissingError before anything is written
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+        out = Path(out_dir)         # (a fresh staging directory under adapters.run_into; called directly, a
+        out.mkdir(parents=True, exist_ok=True)        # previous run here goes: its meta first, then the rest)
         (out / "meta.json").unlink(missing_ok=True)
+        for stale in out.glob("state_*.json"):
+            stale.unlink()
         engine_dir = out / "engine"
         if engine_dir.exists():
             shutil.rmtree(engine_dir)
@@ -286,9 +410,10 @@ class ExternalAdapter(Adapter):
                 "velocity_convention": "whole-step",
                 "specimen": dict(case.specimen) if case.specimen else None,
                 "solid_area": float(sum(3.141592653589793 * r * r for r in case.particles.r)),
+                **({"history": "reset"} if _from_state(case) else {}),    # see ExternalAdapter.run
                 "status": "running"}
-        _write_meta(out, meta)
         try:
+            _write_meta(out, meta)
             args = self.write_input(case, engine_dir, **options)
             (out / "case.toml").write_text(case_text if case_text is not None else dump_toml(case.raw))
             info = prof.run(args, engine_dir, None if progress is None else ProgressRelay(case, progress))
@@ -298,12 +423,13 @@ class ExternalAdapter(Adapter):
                 if st.save_state:
                     atomic_json(out / f"state_{st.name}.json", state_from_run(out, st.name), indent=None)
         except (EngineFailedError, ResultError, OSError) as e:
-            meta.update(status="failed", error=str(e))
-            _write_meta(out, meta)
+            _end_meta(out, meta, "failed", str(e))
             raise EngineFailedError(str(e)) from e
         except KeyboardInterrupt:           # the engine's process group is gone (Profile.run)
-            meta.update(status="interrupted")
-            _write_meta(out, meta)
+            _end_meta(out, meta, "interrupted", "interrupted")
+            raise
+        except Exception as e:              # noqa: BLE001  anything unexpected: never leave 'running'
+            _end_meta(out, meta, "failed", f"{type(e).__name__}: {e}")
             raise
         return meta
 
@@ -311,7 +437,21 @@ class ExternalAdapter(Adapter):
     def run(self, case, out_dir, force_dt: bool = False, progress=None, command=None, case_text=None,
             protocol: str = "reference", **options) -> dict:
         """``protocol = 'reference'`` (default): the preparation stages run on the reference and every branch
-        on this engine from the shared saved state; ``'engine'``: the preparation runs on this engine too."""
+        on this engine from the shared saved state; ``'engine'``: the preparation runs on this engine too.
+
+        A run from a saved state (each branch, a ``[particles] packing`` case) starts with the contact history
+        reset: positions, whole-step velocities and wall points only, no tangential springs; its meta says
+        ``history: 'reset'``, and a reference run compared with it must start the same way (reference engine
+        option ``history = reset``). Why no engine takes the reference's history (``reference_dem.restart``):
+        LIGGGHTS keeps a pair's shear history in its contact-history fix, filled only by its own contacts or by
+        ``read_restart`` of a binary restart file that LIGGGHTS itself wrote; no input command sets it per pair.
+        YADE could in principle: ``utils.createInteraction(i, j)`` makes the interaction and
+        ``phys.shearForce`` is writable (set on an existing ViscElPhys contact, YADE 2023.02a's law carries it
+        on), but the law zeroes the shear force of a fresh interaction (pkg/dem/ViscoelasticPM.cpp,
+        ``computeForceTorqueViscEl``: ``if (I->isFresh(scene)) shearForce = 0``), so a created one loses it in
+        its first step; back-dating ``iterMadeReal`` left the interaction without any force in that step in our
+        probe. It would need that solved, the scalar history turned into YADE's global 3D vector, and the same
+        for disc-wall contacts: not done. pymunk (rigid) has no springs to carry."""
         from reference_dem.case import CaseError, branch_case, case_from_dict, dump_toml, read_state
         from reference_dem.engine import run_case
         self.check(case)
@@ -342,8 +482,31 @@ class ExternalAdapter(Adapter):
         return metas
 
 
+def _from_state(case) -> bool:
+    """Whether a case starts from a saved state (a branch, a ``[particles] packing`` case)."""
+    gen = case.particles.generator
+    return gen is not None and "packing" in gen
+
+
 def _write_meta(out: Path, meta: dict) -> None:
     atomic_json(out / "meta.json", meta)
+
+
+def _end_meta(out: Path, meta: dict, status: str, error: str) -> None:
+    """Mark the run ``status`` with ``error``. When the reader had already ended it (``RunWriter.finish``
+    found problems: ``problems``, ``energy``, ``completion``), its meta is kept and only completed."""
+    try:
+        disk = json.loads((out / "meta.json").read_text())
+    except (OSError, ValueError):
+        disk = {}
+    if disk.get("status") in ("failed", "interrupted"):
+        meta = {**meta, **disk}
+    meta.update(status=status if disk.get("status") != "failed" else "failed")
+    meta.setdefault("error", error)
+    try:
+        _write_meta(out, meta)
+    except OSError:                         # a full disk: the staging directory is not swapped in (rundir)
+        pass
 
 
 def state_from_run(run_dir: Path, stage: str) -> dict:

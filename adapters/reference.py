@@ -4,6 +4,7 @@ from __future__ import annotations
 from reference_dem import __version__
 from reference_dem.effects import EFFECTS
 from reference_dem.engine import run_protocol
+from reference_dem.restart import check_history
 
 from .base import Adapter
 
@@ -23,6 +24,13 @@ class ReferenceAdapter(Adapter):
     name = "reference"
     supported_effects = frozenset(EFFECTS)
     model = True                        # the model itself: every effect, stage option and value
+    engine_options = {"conventions": "engine conventions to reproduce (reference_dem.conventions): 'yade', "
+                                     "'liggghts', 'none' (default: the model) or names separated by commas",
+                      "history": "how a run from a saved state starts (branches, [particles] packing): 'keep' "
+                                 "(default: the state's contact history and exact leapfrog state, a fresh clock "
+                                 "and energy account), 'continue' (the clock and account too: a restart, "
+                                 "byte-identical to an uninterrupted run) or 'reset' (whole-step velocities, no "
+                                 "history: what the external engines start from)"}
 
     def profile(self, **_) -> ReferenceProfile:
         return ReferenceProfile()
@@ -31,5 +39,10 @@ class ReferenceAdapter(Adapter):
             **options) -> dict:
         """Run the case (and its branches); returns {run name: meta}."""
         self.check(case)
+        from reference_dem.conventions import resolve
+        conventions = resolve(options.pop("conventions", None))     # CaseError (exit 2) before anything runs
+        history = options.pop("history", "keep")
+        check_history(case, history)                                 # CaseError (exit 2) before anything runs
         return run_protocol(case, out_dir, command=command, force_dt=force_dt, progress=progress,
-                            case_text=case_text)
+                            case_text=case_text, history=history,
+                            **({"conventions": conventions} if conventions else {}))

@@ -49,14 +49,18 @@ def with_overrides(case: Case, overrides) -> Case:
 
 
 def engine_ready(case: Case, engine: str = "reference", options: Mapping | None = None, force: bool = False):
-    """The adapter of ``engine`` once it accepts the case: known engine options, the engine's refusals (all named
+    """The adapter of ``engine`` once it accepts the case: known engine options, the estimate of output and time
+    within its limits (``reference_dem.estimate``; ``force``: run beyond them), the engine's refusals (all named
     in one UnsupportedEffectError), the time-step guard (``force``: run above it), the executable. Nothing
     is written; ``crossdem run`` makes the same checks."""
     from adapters import check_engine_options, get_adapter
+    from reference_dem.estimate import check_estimate
     from reference_dem.timestep import check_time_step
     adapter = get_adapter(engine)
     options = check_engine_options(engine, dict(options or {}))
-    adapter.check(case)
+    check_estimate(case, engine, force)         # output and time within the limits (force: run anyway)
+    # an adapter whose refusals depend on engine options names them in check_options (LIGGGHTS: protocol)
+    adapter.check(case, **{k: options[k] for k in getattr(adapter, "check_options", ()) if k in options})
     check_time_step(case, force)
     adapter.profile(**options).which()
     return adapter
@@ -74,12 +78,17 @@ def run(case: Case, engine: str = "reference", out=None, *, options: Mapping | N
     ``out/prepare`` and ``out/<branch>``). ``options``: the engine options (``crossdem engines`` lists them,
     e.g. {"np": 2} for LIGGGHTS, {"precision": "float128"} for YADE); ``progress``: a
     ``reference_dem.progress.Progress`` (default silent). Returns {run name: meta}, or with ``load`` {run
-    name: RunResult} (``series``, ``snapshots``, ``particles``, ``contacts``: pandas DataFrames)."""
+    name: RunResult} (``series``, ``snapshots``, ``particles``, ``contacts``: pandas DataFrames). ``out`` is
+    locked while the run writes (a second writer: ``reference_dem.rundir.RunLockedError``) and replaced whole
+    at its end (``adapters.run_into``); a bad ``out`` is a CaseError before anything runs."""
+    from adapters import run_into
+    from reference_dem.rundir import check_out
     options = dict(options or {})
     adapter = engine_ready(case, engine, options, force)
     out = Path(out) if out is not None else Path("runs") / case.name
-    metas = adapter.run(case, out, force_dt=force, progress=progress, command=["crossdem.api.run", engine],
-                        case_text=dump_toml(case.raw), **options)
+    check_out(out, "out")
+    metas = run_into(adapter, case, out, force_dt=force, progress=progress, command=["crossdem.api.run", engine],
+                     case_text=dump_toml(case.raw), **options)
     if not load:
         return metas
     return {name: load_run(d) for name, d in run_directories(case, out, metas).items()}
@@ -87,12 +96,13 @@ def run(case: Case, engine: str = "reference", out=None, *, options: Mapping | N
 
 def compare_engines(case: Case, engines=("reference", "liggghts"), out=None, *, overrides=(), cases_dir="cases",
             quiet: bool = True):
-    """``crossdem compare`` from Python: run ``case`` (a biaxial case with branches and a [specimen]) on each
-    engine (the first is the reference of the pairs; finished runs are reused), judge them with the case's
-    [compare] tolerances and write the report (report.md, report.html, verdicts.csv) to ``out`` (default
-    ``runs/compare/<case name>``). The ensemble's packings ([compare] seeds) are read from the case's file
-    (``case.source``) with ``overrides`` (the --set items that made ``case`` from it). ``cases_dir`` holds the
-    contact-level verification cases. Returns (exit status: 0 agree, 3 differ; the verdicts, a DataFrame)."""
+    """``crossdem compare`` from Python: run ``case`` (any case; a biaxial one with branches and a [specimen] adds
+    the specimen quantities) on each engine (the first is the reference of the pairs; finished runs are
+    reused), judge every pair on the case's own runs (``crossdem.compare``) and write the report (report.md,
+    report.html, verdicts.csv, verification.csv) to ``out`` (default ``runs/compare/<case name>``). The
+    ensemble's packings ([compare] seeds) are read from the case's file (``case.source``) with ``overrides``
+    (the --set items that made ``case`` from it). ``cases_dir`` holds the contact-level verification cases.
+    Returns (exit status: 0 AGREE, 3 DIFFER, 4 NOT JUDGED; the verdicts, a DataFrame)."""
     import pandas as pd
     from .compare import compare as judge
     engines = list(engines)

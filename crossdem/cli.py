@@ -1,7 +1,7 @@
 """The ``crossdem`` command line.
 
     crossdem run CASE [--engine reference] [--out DIR] [--set key=value ...] [--force] [--quiet]
-    crossdem check CASE [--set key=value ...] [--engine E] [--show-step [STAGE]]
+    crossdem check CASE [--set key=value ...] [--engine E] [--show-step [STAGE]] [--force]
     crossdem engines [--json]
     crossdem bench [--out DIR] [--quiet]
     crossdem sweep CASE --out DIR [--axes dt,rate,count,form,precision] [--engines reference,yade]
@@ -10,7 +10,9 @@
     crossdem vtk RUN_DIR [...] [--pvpython-script FILE] [--incomplete]
     crossdem reports [--out reports] [--work runs/reports] [--only compare,sweep,stability,bench] [--quiet]
 
-Exit status: 0 done, 1 the run failed (engine error, blow-up), 2 bad input (nothing written).
+Exit status: 0 done, 1 the run failed (engine error, blow-up, a full disk), 2 bad input or a refusal (nothing
+written: a bad --out, a run directory locked by a live run), 130 interrupted (SIGINT or SIGTERM: the runs are
+marked 'interrupted').
 Progress (crossdem.progress) goes to stderr when it is a terminal, for every engine; --quiet: none.
 """
 from __future__ import annotations
@@ -45,7 +47,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="engine option: precision=float128 (yade: double, longdouble, float128, mpfr150); np=2 "
                         "(liggghts under MPI); protocol=engine (run the preparation stages on the engine too, "
                         "default: on the reference); timeout_s=600")
-    r.add_argument("--force", action="store_true", help="run even if dt exceeds the estimated critical step")
+    r.add_argument("--force", action="store_true",
+                   help="run even if dt exceeds the estimated critical step, and even if the up-front estimate of "
+                        "output or time exceeds its limit (default 20 GB, 24 h; raise them with the environment "
+                        "variables CROSSDEM_MAX_OUTPUT_GB, CROSSDEM_MAX_HOURS; crossdem check prints the estimate)")
     r.add_argument("--quiet", action="store_true", help="no progress line (none either when stderr is not a terminal)")
     c = sub.add_parser("check", help="validate a case file and print what its step computes")
     c.add_argument("case")
@@ -53,7 +58,10 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--show-step", nargs="?", const="", default=None, metavar="STAGE",
                    help="print the generated step module of STAGE ('stage' or 'branch/stage'; default: the first)")
     c.add_argument("--engine", default=None,
-                   help="also say whether this engine accepts the case, with every reason if not (exit 2)")
+                   help="also say whether this engine accepts the case, with every reason if not (exit 2); the "
+                        "estimate of time is this engine's (default: the reference's)")
+    c.add_argument("--force", action="store_true",
+                   help="exit 0 even if the estimate exceeds its limit (as crossdem run --force would run it)")
     en = sub.add_parser("engines", help="every engine: version, installed, and what it supports",
                         description="A table of every engine (adapters.ENGINES): version, whether it is installed "
                                     "here, the effects it maps or refuses (from the effects' declarations), wall "
@@ -61,9 +69,11 @@ def _parser() -> argparse.ArgumentParser:
     en.add_argument("--json", action="store_true", help="the same facts as JSON")
     cp = sub.add_parser("compare", help="run a case on several engines and judge whether they agree",
                         description="Runs CASE on each engine (reusing finished runs of the same case and engine "
-                                    "version), compares them and writes report.html, report.md, verdicts.csv. "
-                                    "Exit status 0: the engines agree within the case's [compare] tolerances; "
-                                    "3: they differ; 2: bad input or an engine is missing.")
+                                    "version), judges every pair on the case's own runs and writes report.html, "
+                                    "report.md, verdicts.csv, verification.csv. Exit status 0: AGREE (every "
+                                    "decisive check passes); 3: DIFFER; 4: NOT JUDGED (no decisive check compares "
+                                    "two engines on this case); 1: a run failed; 2: bad input or an engine is "
+                                    "missing.")
     cp.add_argument("case")
     cp.add_argument("--engines", default="reference,yade,liggghts",
                     help="comma-separated, the first is the reference of the pairs (default: reference,yade,liggghts)")
@@ -136,36 +146,63 @@ def cmd_run(args) -> int:
         _error(str(e))
         return EXIT_BAD_INPUT
     out = Path(args.out) if args.out else Path("runs") / case.name
-    from .progress import RunLine
-    progress = RunLine(quiet=args.quiet, warn_always=True)       # on a terminal only; warnings always
+    from reference_dem.rundir import RunLockedError, check_out, describe_runs
     try:
-        metas = adapter.run(case, out, force_dt=args.force, progress=progress,
-                            command=["crossdem"] + sys.argv[1:], case_text=dump_toml(case.raw), **opts)
-    except KeyboardInterrupt:
+        check_out(out)                    # a file, a read-only place, an uncreatable parent: before anything runs
+    except CaseError as e:
+        _error(str(e))
+        return EXIT_BAD_INPUT
+    import contextlib
+    import io
+    from adapters import run_into
+    from .paraview import write_run
+    from .progress import RunLine
+    from .report import biaxial_report
+    progress = RunLine(quiet=args.quiet, warn_always=True)       # on a terminal only; warnings always
+    written, report = [], io.StringIO()
+
+    def then(staging, metas):             # the ParaView files and the report go into the run before its swap
+        for run_dir in ([staging / name for name in metas] if case.branches else [staging]):
+            w = write_run(run_dir)
+            written.append((w, out / w.pvd.relative_to(staging)))
+        if case.branches:
+            with contextlib.redirect_stdout(report):
+                biaxial_report(case, staging, metas)
+    try:
+        metas = run_into(adapter, case, out, then=then, force_dt=args.force, progress=progress,
+                         command=["crossdem"] + sys.argv[1:], case_text=dump_toml(case.raw), **opts)
+    except KeyboardInterrupt as e:
         progress.close()
-        _error(f"interrupted; the run in {out} is marked 'interrupted'")
+        _error(f"interrupted ({e or 'SIGINT'}); {describe_runs(out)}")
         return 130
+    except RunLockedError as e:           # another live run writes there: nothing run, nothing touched
+        progress.close()
+        _error(str(e))
+        return EXIT_BAD_INPUT
+    except (CaseError, TimeStepError, UnsupportedEffectError, EngineMissingError) as e:
+        progress.close()                  # refused (a refusal before writing leaves the directory as it was)
+        where = describe_runs(out)
+        _error(str(e) + ("" if where.startswith("no run in") else f" ({where})"))
+        return EXIT_BAD_INPUT
     except CrossdemError as e:
         progress.close()
-        _error(f"{e} (the run in {out} is marked 'failed')")
+        _error(f"{str(e).strip()} ({describe_runs(out)})")
         return EXIT_FAILED
     for name, meta in metas.items():
         en = meta.get("energy", {})
         print(f"{name}: {meta['steps']} steps, t = {meta['t_end']:.6g} s, wall time {meta['wall_time_s']:.2f} s "
               f"({meta['step_time_us']:.2f} us/step), energy balance error {en.get('balance_error_rel', 0):.2e} "
               f"(relative)")
-    from .paraview import write_run
-    for run_dir in ([out / name for name in metas] if case.branches else [out]):
-        print(_vtk_line(write_run(run_dir)))
-    if case.branches:
-        from .report import biaxial_report
-        biaxial_report(case, out, metas)
+    for w, pvd in written:
+        print(_vtk_line(w, pvd))
+    print(report.getvalue(), end="")
     print(f"results in {out}")
     return EXIT_OK
 
 
-def _vtk_line(written) -> str:
-    return f"ParaView: {written.pvd} ({written.snapshots} snapshots, {written.bytes / 1e6:.2f} MB)"
+def _vtk_line(written, pvd=None) -> str:
+    return (f"ParaView: {pvd if pvd is not None else written.pvd} ({written.snapshots} snapshots, "
+            f"{written.bytes / 1e6:.2f} MB)")
 
 
 def cmd_vtk(args) -> int:
@@ -193,12 +230,16 @@ def cmd_vtk(args) -> int:
 
 
 def _engine_options(items) -> dict:
-    """--engine-opt KEY=VALUE items as a dict (names are checked against the engine's by api.engine_ready)."""
+    """--engine-opt KEY=VALUE items as a dict (names are checked against the engine's by api.engine_ready, which
+    names the closest valid one); a key given twice is an error."""
     opts = {}
     for it in items:
-        if "=" not in it:
-            raise CaseError("--engine-opt", it, "KEY=VALUE")
+        if "=" not in it or not it.split("=", 1)[0].strip():
+            raise CaseError("--engine-opt", it, "KEY=VALUE (crossdem engines lists each engine's options)")
         k, v = it.split("=", 1)
+        k = k.strip()
+        if k in opts:
+            raise CaseError(f"--engine-opt {k}", v, f"one value of '{k}' (given twice: {opts[k]!r} and {v!r})")
         try:
             opts[k] = float(v) if k.endswith("_s") else v
         except ValueError:
@@ -224,6 +265,14 @@ def cmd_check(args) -> int:
     print(f"case '{case.name}': {case.particles.n} discs, {len(case.walls)} walls, {len(case.stages)} stage(s)")
     print("step computes: " + "; ".join(plan(case).effects()))
     print(f"dt = {case.dt:g} s, estimated critical step {dt_crit:.4g} s ({detail}): ratio {case.dt / dt_crit:.3f}")
+    from reference_dem.estimate import COST, check_estimate, estimate
+    engine = args.engine if args.engine in COST else "reference"
+    print(estimate(case, engine).text())
+    try:
+        check_estimate(case, engine, getattr(args, "force", False))
+    except CaseError as e:
+        _error(str(e).replace("run refused before anything is written", "crossdem run would refuse it"))
+        return EXIT_BAD_INPUT
     if args.show_step is not None:
         from reference_dem.assemble import stage_plans, step_source
         plans = stage_plans(case)
@@ -321,7 +370,7 @@ def cmd_compare(args) -> int:
     engines = [e.strip() for e in args.engines.split(",") if e.strip()]
     try:
         case = load_case(args.case, overrides)
-        verification_cases()
+        verification_cases(case=case)              # with the case's material parameters: refused here if bad
         for e in engines:
             adapter = get_adapter(e)
             adapter.check(case)
@@ -404,10 +453,21 @@ def cmd_reports(args) -> int:
 
 
 def main(argv=None) -> int:
+    """Parse and run one command. SIGINT and SIGTERM raise ``reference_dem.errors.Interrupted`` while it runs
+    (``reference_dem.rundir.interrupts_raised``): every run it writes is marked 'interrupted', no engine
+    process is left, and the command exits 130 with one line (no traceback)."""
+    from reference_dem.rundir import interrupts_raised
     args = _parser().parse_args(argv)
-    return {"reports": cmd_reports, "run": cmd_run, "check": cmd_check, "bench": cmd_bench, "compare": cmd_compare,
-            "stability": cmd_stability, "stiffness": cmd_stiffness, "sweep": cmd_sweep, "vtk": cmd_vtk,
-            "engines": cmd_engines}[args.command](args)
+    command = {"reports": cmd_reports, "run": cmd_run, "check": cmd_check, "bench": cmd_bench,
+               "compare": cmd_compare, "stability": cmd_stability, "stiffness": cmd_stiffness, "sweep": cmd_sweep,
+               "vtk": cmd_vtk, "engines": cmd_engines}[args.command]
+    with interrupts_raised():
+        try:
+            return command(args)
+        except KeyboardInterrupt as e:
+            _error(f"{args.command}: interrupted ({e or 'SIGINT'}); the runs it was writing are marked "
+                   "'interrupted'")
+            return 130
 
 
 if __name__ == "__main__":

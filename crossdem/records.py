@@ -65,10 +65,12 @@ class Part:
 PARTS: tuple[Part, ...] = (
     Part("compare", "compare/biaxial46", "The paper case on three engines",
          "the 46-disc biaxial test (phi = 30 and 15 deg) on the reference, YADE and LIGGGHTS: same-start "
-         "divergence, the ensemble of packings, the contact-level verification; verdicts against the case's "
-         "[compare] tolerances (report.html has the figures)",
+         "trajectories against the error budget, walls, energies, the ensemble of packings, each difference "
+         "diagnosed by the engines' conventions; the contact-level verification in its own section; verdicts "
+         "against the case's [compare] tolerances (report.html has the figures)",
          ("compare", CASE, "--engines", "reference,yade,liggghts", "--out", "{work}"), "report.md",
-         {0: "the engines agree", 3: "the engines differ: a finding, written in the report"},
+         {0: "the engines agree", 3: "the engines differ: a finding, written in the report",
+          4: "nothing decisive to judge: a finding, written in the report"},
          needs=("yade", "liggghts")),
     Part("sweep", "sweep", "What accuracy costs in time",
          "the accuracy-cost sweep of the paper case's first branch: time step, loading rate, disc count, "
@@ -198,10 +200,12 @@ def _scratch(work: Path, p: Part, resume: bool) -> Path:
 def run_command(program, argv: list[str], log_path: Path, echo, heartbeat) -> int:
     """Run ``python PROGRAM ARGV`` (PROGRAM: -m crossdem.cli); its output to the log (and to ``echo`` unless None);
     ``heartbeat()`` about once a second. KeyboardInterrupt stops the child and raises Interrupted."""
+    from adapters.external import parent_death_signal
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    with open(log_path, "wb") as log:
-        proc = subprocess.Popen([sys.executable, *program, *argv], stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+    with open(log_path, "wb") as log:      # (the child gets SIGTERM if this process dies, SIGKILL included: its
+        proc = subprocess.Popen([sys.executable, *program, *argv], stdout=subprocess.PIPE,   # runs 'interrupted')
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
+                                preexec_fn=parent_death_signal(signal.SIGTERM))
         try:
             fd = proc.stdout.fileno()
             while True:

@@ -79,6 +79,7 @@ def servo_gains(case) -> dict:
 
 def _pymunk_from_state(base_case, state_dir: Path, out: Path, log) -> dict:
     """pymunk's branches from the state a reference run prepared (with the base case's parameters and dt)."""
+    from adapters import run_into
     from adapters.rigid import PymunkAdapter
     from reference_dem.case import branch_case, dump_toml, read_state
     from .compare import same_run
@@ -92,7 +93,7 @@ def _pymunk_from_state(base_case, state_dir: Path, out: Path, log) -> dict:
         d = out / b.name
         if not same_run(d / "meta.json", bc, "pymunk", version):
             log(f"  pymunk: {bc.name} from {state_path} into {d}")
-            ad.run_one(bc, d, command=["crossdem", "stiffness"], case_text=dump_toml(bc.raw))
+            run_into(ad, bc, d, command=["crossdem", "stiffness"], case_text=dump_toml(bc.raw))
         dirs[b.name] = d
     return dirs
 
@@ -134,7 +135,8 @@ def stiffness_study(case_path, out: Path, factors=(1.0, 10.0, 100.0), seeds=None
         for f in factors:
             cf = stiff_case(case_path, ov, f)
             d = out / "runs" / tag / f"kn_x{f:g}"
-            dirs = run_or_reuse(cf, "reference", d, log)
+            # pymunk's branches start without contact history: the reference's start the same way
+            dirs = run_or_reuse(cf, "reference", d, log, options={"history": "reset"})
             gains = servo_gains(cf)
             prep = json.loads((d / "prepare" / "meta.json").read_text())
             converged = all(s["reason"] != "duration" for s in prep["stages"])

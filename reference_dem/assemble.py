@@ -26,6 +26,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from .conventions import HIST as CONVENTION_HIST, in_step as conventions_in_step, n_hist as conventions_n_hist
 from .effects import ARRAYS, INDEX, MODULES, N_ACC, N_HIST, N_PARAMS, in_step
 from .effects.base import indent, line
 
@@ -49,6 +50,7 @@ class Plan:
     active: tuple            # ((effect name, ((option, value), ...)), ...) in registry order
     moving_walls: bool
     servo_walls: bool
+    conventions: tuple = ()  # engine conventions the step reproduces (reference_dem.conventions); () = the model
 
     def has(self, name: str) -> bool:
         return any(n == name for n, _ in self.active)
@@ -61,7 +63,12 @@ class Plan:
         out = []
         for name, opts in self.active:
             out += MODULES[name].describe(dict(opts))
-        return out + (["wall motion"] if self.moving_walls else []) + (["servo walls"] if self.servo_walls else [])
+        return out + (["wall motion"] if self.moving_walls else []) + (["servo walls"] if self.servo_walls else []) \
+            + [f"convention {c}" for c in self.conventions]
+
+    def conv(self, name: str) -> bool:
+        """Does the step reproduce this engine convention (reference_dem.conventions)?"""
+        return name in self.conventions
 
     # what the engine and the time-step guard ask of a plan
     @property
@@ -85,12 +92,14 @@ class Plan:
         return self.opt("normal_spring", "form")
 
 
-def plan(case, wall_motions=None) -> Plan:
-    """The plan for a case; ``wall_motions`` (name -> WallMotion) is the stage's, default the case's."""
+def plan(case, wall_motions=None, conventions=()) -> Plan:
+    """The plan for a case; ``wall_motions`` (name -> WallMotion) is the stage's, default the case's;
+    ``conventions``: names of reference_dem.conventions the step reproduces (default none: the model)."""
     motions = wall_motions if wall_motions is not None else {w.name: w.motion for w in case.walls}
     active = tuple((name, tuple(sorted(opts.items()))) for name, opts in in_step(case).items())
     return Plan(active, moving_walls=any(m.kind != "fixed" for m in motions.values()),
-                servo_walls=any(m.kind == "servo" for m in motions.values()))
+                servo_walls=any(m.kind == "servo" for m in motions.values()),
+                conventions=conventions_in_step(conventions))
 
 
 class Ctx:
@@ -102,6 +111,7 @@ class Ctx:
         self.rotation = pl.rotation
         self.walls_tangential = pl.wall_tangential
         self.site_tangential = pl.wall_tangential if wall else pl.tangential
+        self.conv = pl.conv
 
     def has(self, name: str) -> bool:
         return self.plan.has(name)
@@ -149,9 +159,12 @@ def _contact(pl: Plan, wall: bool) -> list[str]:
         L += _limit(pl, wall, _slot(pl, "tangential_store", wall), _slot(pl, "tangential_viscous", wall))
     else:
         L.append("ft = 0.0")
-    L += [f"{hist}[h, H_OUT_FN] = fn", f"{hist}[h, H_OUT_FT] = ft", f"{hist}[h, H_OUT_OV] = delta",
-          line("fx = fn * nx - ft * ny", "force on j"), "fy = fn * ny + ft * nx"]
-    return L
+    L += [f"{hist}[h, H_OUT_FN] = fn", f"{hist}[h, H_OUT_FT] = ft", f"{hist}[h, H_OUT_OV] = delta"]
+    if site_tangential and pl.conv("shear_rotation_first_order"):
+        # YADE applies the normal part of its turned shear vector too (force = normalForce + shearForce + visc)
+        return L + [line("fx = (fn + fsn) * nx - ft * ny", "force on j (convention: YADE's shear vector)"),
+                    "fy = (fn + fsn) * ny + ft * nx"]
+    return L + [line("fx = fn * nx - ft * ny", "force on j"), "fy = fn * ny + ft * nx"]
 
 
 def _separation(pl: Plan, wall: bool) -> list[str]:
@@ -159,6 +172,10 @@ def _separation(pl: Plan, wall: bool) -> list[str]:
     hist = "whist" if wall else "hist"
     release = _slot(pl, "release", wall) + [f"{hist}[h, H_OUT_FN] = 0.0", f"{hist}[h, H_OUT_FT] = 0.0",
                                             f"{hist}[h, H_OUT_OV] = 0.0"]
+    if wall and pl.conv("wall_onset_at_zero"):
+        # a contact at zero overlap leaves H_OUT_OV at 0: release (clear) on every separated step
+        return [line("if delta < 0.0:", "convention: YADE and LIGGGHTS count a wall contact at overlap 0"),
+                *indent(release), "    continue"]
     return [line("if delta <= 0.0:", "C12: in contact while overlap > 0"), f"    if {hist}[h, H_OUT_OV] > 0.0:",
             *indent(release, 8), "    continue"]
 
@@ -271,6 +288,13 @@ def _imports() -> list[str]:
     return out + [cur]
 
 
+def _convention_imports(pl: Plan) -> list[str]:
+    """The extra history columns of the conventions that need them (none without conventions)."""
+    if conventions_n_hist(pl.conventions) == N_HIST:
+        return []
+    return [f"from reference_dem.conventions import {', '.join(CONVENTION_HIST)}"]
+
+
 _EXTRA = "".join(", " + a for a in ARRAYS)           # the effects' own arrays (effects.ARRAYS), always passed
 _SIGNATURE_FORCES = ("p, pos, vel, omega, force, torque, rad, start, nbr, pair_i, hist, wpoint, wnormal, wvel, "
                      "wforce, whist,\n           acc, fdamp, tdamp, wdamp, wcand, wcount" + _EXTRA)
@@ -305,7 +329,7 @@ def step_source(pl: Plan) -> str:
             "from reference_dem.neighbours import build_verlet, build_wall_candidates, STATUS_OK, STATUS_NONFINITE, "
             "INFO_STATUS",
             "from reference_dem.walls import span",
-            *_imports(), "", "",
+            *_imports(), *_convention_imports(pl), "", "",
             "# No fast-math: with fused multiply-adds (fastmath={\"contract\"}) the step is 15 % faster, but the",
             "# reference then rounds differently from LIGGGHTS and YADE, and the same-start comparison of a dense",
             "# packing drifts apart about 30 times faster (6.5e-8 m instead of 2.2e-9 m after 0.05 s at phi = 15 deg).",
@@ -358,12 +382,12 @@ def compile_step(pl: Plan):
     return mod
 
 
-def stage_plans(case) -> dict[str, Plan]:
+def stage_plans(case, conventions=()) -> dict[str, Plan]:
     """The plan of every stage, named 'stage' for the main stages and 'branch/stage' for the branches'
     (a branch may change effects and wall motions). Stages with the same plan share one compiled step."""
     from .case import branch_case, state_of_case
-    out = {st.name: plan(case, st.walls) for st in case.stages}
+    out = {st.name: plan(case, st.walls, conventions) for st in case.stages}
     for b in case.branches:
         bc = branch_case(case, b, state_of_case(case))
-        out.update({f"{b.name}/{st.name}": plan(bc, st.walls) for st in bc.stages})
+        out.update({f"{b.name}/{st.name}": plan(bc, st.walls, conventions) for st in bc.stages})
     return out

@@ -2,6 +2,9 @@
 
 ``load_case(path, overrides)`` is the only entry point. Unknown keys, missing parameters and
 unphysical values raise ``CaseError`` naming the dotted key, the value and what was expected.
+Names (case, branch, stage, wall) follow ``reference_dem.names``; values whose derived masses,
+inertias, kinetic energy or critical step are zero, infinite or NaN are refused
+(``reference_dem.estimate.check_scales``); the placement check is a cell grid (``packing``).
 Units are SI throughout. Geometry (walls as lines), interaction (``effects``) and motion (a
 wall's ``motion``) are kept apart. Sign conventions: y points up, gravity acts along -y; a
 wall's ``normal`` is a unit vector pointing into the domain (towards the discs).
@@ -20,6 +23,8 @@ import numpy as np
 
 from .effects import EFFECTS, Param
 from .errors import CaseError
+from .estimate import check_masses, check_scales
+from .names import check_name
 from .stages import Branch, Stage, WallMotion, parse_motion, parse_stages
 from .tables import Table as _Table, check_number, unknown
 
@@ -106,7 +111,7 @@ COMPARE_DEFAULTS = {
     "fabric_theta_atol_deg": 15.0,
     "dilatancy_rate_atol": 0.1,       # -d eps_v/d eps1 over the last two thirds of the compression
     "energy_balance_rel": 0.01,       # |balance error| / energy scale, engines that report it
-    "divergence_faithful_below": 1.0e-4,   # first-snapshot distance / r_min below which a pair is faithful
+    "event_atol": 1.0e-3,             # collision events: e_n, e_t, rebound angle / 90 deg, spin r / |v|
     "divergence_onset": 0.01,         # distance / r_min that marks the onset of chaotic divergence
     "ensemble_k": 2.0,                # engines differ if |mean_A - mean_B| > k * sqrt(s_A^2/n_A + s_B^2/n_B)
     "verification_rtol": 1.0e-3,      # contact-level cases against the analytic answers
@@ -156,7 +161,7 @@ def _walls(items) -> tuple[Wall, ...]:
     walls, names = [], set()
     for k, item in enumerate(items):
         t = _Table(item, f"walls[{k}]")
-        name = t.string("name")
+        name = check_name("wall", t.key("name"), t.string("name"))
         if name in names:
             raise CaseError(t.key("name"), name, "a wall name not used before")
         names.add(name)
@@ -174,7 +179,7 @@ def _walls(items) -> tuple[Wall, ...]:
     return tuple(out)
 
 
-def _particles(t: _Table, density: float, walls, base_dir: Path | None = None) -> Particles:
+def _particles(t: _Table, density: float, walls, base_dir: Path | None = None, thickness: float = 1.0) -> Particles:
     tol = t.number("overlap_tolerance", 0.0, lo=0.0, hi=0.5, unit="(fraction of the smaller radius)")
     has_list, has_gen, has_pack = t.has("list"), t.has("generate"), t.has("packing")
     if has_list + has_gen + has_pack != 1:
@@ -190,9 +195,10 @@ def _particles(t: _Table, density: float, walls, base_dir: Path | None = None) -
         items = t.raw("list")
         if not isinstance(items, list) or not items:
             raise CaseError(t.key("list"), items, "a non-empty array of {x, y, r[, vx, vy, omega]} tables")
+        arrays = _list_arrays(items)
         cols = {c: [] for c in ("x", "y", "r", "vx", "vy", "omega")}
-        for k, item in enumerate(items):
-            pt = _Table(item, t.key(f"list[{k}]"))
+        for k, item in enumerate(items if arrays is None else ()):     # the per-item reader names what is wrong
+            pt = _Table(item, t.key(f"list[{k}]"), _LIST_COLUMNS)
             cols["x"].append(pt.number("x"))
             cols["y"].append(pt.number("y"))
             cols["r"].append(pt.number("r", lo=0.0, lo_open=True, unit="m"))
@@ -200,7 +206,8 @@ def _particles(t: _Table, density: float, walls, base_dir: Path | None = None) -
             cols["vy"].append(pt.number("vy", 0.0))
             cols["omega"].append(pt.number("omega", 0.0))
             pt.done()
-        arrays = {c: np.array(v) for c, v in cols.items()}
+        if arrays is None:
+            arrays = {c: np.array(v) for c, v in cols.items()}
     else:
         from .packing import generate_assembly
         g = t.table("generate", known=("radii", "counts", "seed", "region", "gap"))
@@ -226,43 +233,38 @@ def _particles(t: _Table, density: float, walls, base_dir: Path | None = None) -
         arrays = {"x": x, "y": y, "r": r, "vx": z, "vy": z, "omega": z}
     t.done()
     p = Particles(*(_readonly(arrays[c]) for c in ("x", "y", "r", "vx", "vy", "omega")), tol, generator)
+    check_masses(p.r, density, thickness, t.key("generate.radii") if has_gen else t.key("list") if has_list
+                 else t.key("packing"))
     _check_placement(p, walls, tol if check_pairs else 0.5, check_pairs)
     return p
 
 
+_LIST_COLUMNS = ("x", "y", "r", "vx", "vy", "omega")
+_LIST_KEYS = frozenset(_LIST_COLUMNS)
+
+
+def _list_arrays(items) -> dict | None:
+    """particles.list read at once (a few us per disc, for the lists of 10^6 discs a branch's state gives) when
+    every item is a table of numbers among x, y, r, vx, vy, omega with x, y, r given, all finite, r > 0: the
+    arrays; otherwise None, and the per-item reader raises the error it names."""
+    for it in items:
+        if (type(it) is not dict or not it.keys() <= _LIST_KEYS or "x" not in it or "y" not in it or "r" not in it
+                or not all(type(v) is float or type(v) is int for v in it.values())):
+            return None
+    try:
+        arrays = {c: np.array([it.get(c, 0.0) for it in items], dtype=float) for c in _LIST_COLUMNS}
+    except OverflowError:
+        return None
+    if not all(np.isfinite(a).all() for a in arrays.values()) or not (arrays["r"] > 0).all():
+        return None
+    return arrays
+
+
 def _check_placement(p: Particles, walls, tol: float, check_pairs: bool = True):
-    """Discs inside every wall; no disc-disc or disc-wall overlap beyond tol * (smaller radius)."""
-    x, y, r = p.x, p.y, p.r
-    for w in walls:
-        d = (x - w.point[0]) * w.normal[0] + (y - w.point[1]) * w.normal[1]
-        outside = np.nonzero(d <= 0.0)[0]
-        if outside.size:
-            i = int(outside[0])
-            raise CaseError(f"particles[{i}]", {"x": float(x[i]), "y": float(y[i])},
-                            f"a disc centre inside wall '{w.name}' (on the side its normal points to)")
-        over = np.nonzero(r - d > tol * r)[0]
-        if over.size:
-            i = int(over[0])
-            raise CaseError(f"particles[{i}]", {"r": float(r[i]), "overlap": float(r[i] - d[i])},
-                            f"an overlap with wall '{w.name}' of at most {tol:g} x radius "
-                            f"(particles.overlap_tolerance)")
-    if not check_pairs:
-        return
-    # pair check via a sort on x: O(N log N + pairs within reach)
-    order = np.argsort(x)
-    xs, ys, rs = x[order], y[order], r[order]
-    rmax = float(r.max())
-    for a in range(len(xs)):
-        b = a + 1
-        while b < len(xs) and xs[b] - xs[a] < rs[a] + rmax:
-            dist = math.hypot(xs[b] - xs[a], ys[b] - ys[a])
-            overlap = rs[a] + rs[b] - dist
-            if overlap > tol * min(rs[a], rs[b]):
-                i, j = int(order[a]), int(order[b])
-                raise CaseError(f"particles[{min(i, j)}]", {"with": max(i, j), "overlap": overlap},
-                                f"discs overlapping by at most {tol:g} x the smaller radius "
-                                f"(particles.overlap_tolerance)")
-            b += 1
+    """Discs inside every wall; no disc-disc or disc-wall overlap beyond tol * (smaller radius): a cell grid,
+    O(N) (packing.check_placement)."""
+    from .packing import check_placement
+    check_placement(p.x, p.y, p.r, walls, tol, check_pairs)
 
 
 # ----------------------------------------------------------------------------- overrides
@@ -306,9 +308,15 @@ def load_case(path, overrides: list[str] | tuple[str, ...] = ()) -> Case:
     """Read, override and validate one case file. Raises CaseError; writes nothing."""
     path = Path(path)
     try:
-        text = path.read_text()
+        data = path.read_bytes()
     except OSError as e:
         raise CaseError("case file", str(path), f"a readable file ({e.strerror})") from None
+    try:
+        text = data.decode("utf-8-sig")      # a byte-order mark is UTF-8 too
+    except UnicodeDecodeError as e:
+        line = data[:e.start].count(b"\n") + 1
+        raise CaseError("case file", str(path), f"UTF-8 text (TOML): byte {data[e.start]:#04x} at offset {e.start} "
+                        f"(line {line}) is not UTF-8") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -323,7 +331,7 @@ def case_from_dict(data: dict, source: str = "", validate_branches: bool = True)
     base_dir = Path(source).parent if source else None
     top = _Table(data, "", TABLES)
     ct = top.table("case")
-    name = ct.string("name")
+    name = check_name("case", ct.key("name"), ct.string("name"))
     description = ct.string("description", "")
     ct.done()
     gt = top.table("geometry")
@@ -333,7 +341,7 @@ def case_from_dict(data: dict, source: str = "", validate_branches: bool = True)
     density = mt.number("density", lo=0.0, lo_open=True, unit="kg/m^3")
     mt.done()
     walls = _walls(top.raw("walls", []))
-    particles = _particles(top.table("particles"), density, walls, base_dir)
+    particles = _particles(top.table("particles"), density, walls, base_dir, thickness)
     effects = _effects(top.table("effects"))
     tt = top.table("time")
     dt = tt.number("dt", lo=0.0, lo_open=True, unit="s")
@@ -348,12 +356,18 @@ def case_from_dict(data: dict, source: str = "", validate_branches: bool = True)
     snapshot_times = ot.raw("snapshot_times", [])
     ot.done()
     stages = parse_stages(top.raw("stages"), walls, dt)
+    for k, st in enumerate(stages):
+        check_name("stage", f"stages[{k}].name", st.name)
+        if any(other.name == st.name for other in stages[:k]):
+            raise CaseError(f"stages[{k}].name", st.name, "a stage name not used before")
     snapshot_times = _snapshot_times(ot.key("snapshot_times"), snapshot_times, snapshot_every, stages, dt)
     if particles.generator is not None and "packing" in particles.generator and \
-            effects["normal_spring"].params["form"] == "incremental":
+            effects["normal_spring"].params["form"] == "incremental" and \
+            not state_keeps(read_state(particles.generator["packing"], base_dir=base_dir), "FN"):
         raise CaseError("effects.normal_spring.form", "incremental",
-                        "'total' for a case that starts from a saved state: a state carries no normal-force "
-                        "history, so the incremental spring would start at zero force on the existing overlaps")
+                        "'total' for a case that starts from this saved state: it carries no normal-force "
+                        "history (only a state the reference saved in an incremental-spring run does), so the "
+                        "incremental spring would start at zero force on the existing overlaps")
     specimen = None
     if top.has("specimen"):
         sp = top.table("specimen")
@@ -386,7 +400,7 @@ def case_from_dict(data: dict, source: str = "", validate_branches: bool = True)
     branches = []
     for k, item in enumerate(top.raw("branches", [])):
         bt = _Table(item, f"branches[{k}]")
-        bname = bt.string("name")
+        bname = check_name("branch", bt.key("name"), bt.string("name"))
         ov = bt.raw("set", {})
         if not isinstance(ov, dict):
             raise CaseError(bt.key("set"), ov, "a table of dotted keys and values")
@@ -401,6 +415,7 @@ def case_from_dict(data: dict, source: str = "", validate_branches: bool = True)
     case = Case(name, description, thickness, density, particles, walls, MappingProxyType(effects), dt, force_dt,
                 skin, series_every, snapshot_every, stages, specimen, MappingProxyType(compare), tuple(branches),
                 source, MappingProxyType(raw), snapshot_times)
+    check_scales(case)            # masses, inertias, kinetic energy, critical step: finite and positive
     if validate_branches:
         for b in case.branches:    # bad input in a branch is reported now, before anything runs
             branch_case(case, b, state_of_case(case))
@@ -442,7 +457,12 @@ def _flatten(d: dict, prefix: str = "") -> dict:
 
 
 # ----------------------------------------------------------------------------- states and branches
-STATE_FORMAT = "crossdem-state-1"
+# crossdem-state-2: what crossdem-state-1 held (particles x, y, r and whole-step vx, vy, omega; walls name,
+# point, normal), plus, when the reference wrote it, a "history" table with all the reference needs to continue
+# exactly (reference_dem.engine, Simulation.state). A -1 file, or a -2 file without "history" (written from an
+# external engine's snapshot), is read as a state without history.
+STATE_FORMAT = "crossdem-state-2"
+STATE_FORMATS = ("crossdem-state-1", STATE_FORMAT)
 
 
 def state_of_case(case: Case) -> dict:
@@ -463,9 +483,31 @@ def read_state(path, key: str = "particles.packing", base_dir: Path | None = Non
         state = json.loads(pth.read_text())
     except (OSError, ValueError) as e:
         raise CaseError(key, str(path), f"a readable state file ({e})") from None
-    if state.get("format") != STATE_FORMAT:
-        raise CaseError(key, str(path), f"a state file of format '{STATE_FORMAT}'")
+    if state.get("format") not in STATE_FORMATS:
+        raise CaseError(key, str(path), "a state file of format " + " or ".join(f"'{f}'" for f in STATE_FORMATS))
     return state
+
+
+def state_history(state: dict) -> dict | None:
+    """The contact history and integrator state of a state file (the reference's ``history`` table), or None:
+    a crossdem-state-1 file or one written from another engine's snapshot carries none."""
+    if state.get("format") == STATE_FORMAT and isinstance(state.get("history"), dict):
+        return state["history"]
+    return None
+
+
+def state_keeps(state: dict, column: str) -> bool:
+    """Whether a state holds the history column ``column`` (e.g. 'FN', 'FT') as its run's step kept it."""
+    hist = state_history(state)
+    return hist is not None and column in hist.get("kept", ())
+
+
+def packing_state(case: Case) -> dict | None:
+    """The state file a case's particles come from (``[particles] packing``), read again; None otherwise."""
+    gen = case.particles.generator
+    if gen is None or "packing" not in gen:
+        return None
+    return read_state(gen["packing"], base_dir=Path(case.source).parent if case.source else None)
 
 
 def branch_case(case: Case, branch: Branch, state: dict, state_path: str | None = None) -> Case:

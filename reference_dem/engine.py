@@ -15,8 +15,11 @@ import numpy as np
 from numba import njit
 
 from . import assemble as asm
+from . import runaway
 from . import effects
+from . import restart
 from .errors import EngineFailedError
+from .conventions import n_hist as conventions_n_hist, resolve as conventions_of
 from .stages import StageReport, run_stage
 from .neighbours import (INFO_NEED_CELLS, INFO_NEED_PAIRS, INFO_STATUS, STATUS_GROW, STATUS_NONFINITE,
                          build_verlet, build_wall_candidates)
@@ -60,8 +63,14 @@ def _spring_energy(hist, n_rows, kn, kt, total_form, tangential):
 class Simulation:
     """State of one reference run. Arrays are allocated once; the step never allocates."""
 
-    def __init__(self, case, force_dt: bool = False):
+    def __init__(self, case, force_dt: bool = False, history: str = "keep", conventions=()):
+        """``history`` (a case whose particles come from a saved state, ``[particles] packing``): ``keep`` starts
+        from the state's contact history and exact integrator state with a fresh clock and energy account,
+        ``continue`` continues its clock and account too (a restart), ``reset`` starts from the whole-step
+        velocities with no history (``reference_dem.restart``). ``self.history``: what this run did."""
         self.case = case
+        self.conventions = conventions_of(conventions)   # engine conventions reproduced (default none: the model)
+        self.n_hist = conventions_n_hist(self.conventions)
         self.dt_crit = check_time_step(case, force_dt)
         p = case.particles
         n, nw = p.n, len(case.walls)
@@ -87,7 +96,7 @@ class Simulation:
             setattr(self, name, np.zeros(n))
         self.wdamp = np.zeros((nw, 2))
         self.wforce = np.zeros((nw, 2))
-        self.whist = np.zeros((n * nw, asm.N_HIST))
+        self.whist = np.zeros((n * nw, self.n_hist))
         self.acc = np.zeros(asm.N_ACC)
         self.info = np.zeros(4, dtype=np.int64)
         self.p = self._params()
@@ -103,9 +112,17 @@ class Simulation:
         self.stage_name = ""
         self.set_wall_motions({w.name: w.motion for w in case.walls})
         self.wvel_prev[:] = self.wvel
-        self._start_half_step()
+        saved = restart.saved_history(self, history)      # sets self.history, self.history_source
+        if saved is None:
+            self._start_half_step()
+        else:
+            restart.restore_physics(self, saved, self.history_source)
+            if self.history == "keep":
+                restart.start_account(self)
+            else:
+                restart.restore_clock(self, saved, self.history_source)
         self.e0 = None
-        self.e0 = self.energies()["e_total"]
+        self.e0 = self.energies()["e_total"] if self.history != "continue" else saved["account"]["e0"]
 
     # -------------------------------------------------------------- set-up
     def _params(self) -> np.ndarray:
@@ -125,7 +142,7 @@ class Simulation:
         self.start = np.zeros(n + 1, dtype=np.int64)
         self.nbr = np.zeros(pairs, dtype=np.int64)
         self.pair_i = np.zeros(pairs, dtype=np.int64)
-        self.hist = np.zeros((pairs, asm.N_HIST))
+        self.hist = np.zeros((pairs, self.n_hist))
         if old is not None:
             self.start[:] = old[0]
             m = old[0][-1]
@@ -134,7 +151,7 @@ class Simulation:
             self.hist[:m] = old[2][:m]
         self.start2 = np.zeros(n + 1, dtype=np.int64)
         self.nbr2 = np.zeros(pairs, dtype=np.int64)
-        self.hist2 = np.zeros((pairs, asm.N_HIST))
+        self.hist2 = np.zeros((pairs, self.n_hist))
         self.cell_head = np.zeros(cells, dtype=np.int64)
         self.cell_next = np.zeros(n, dtype=np.int64)
 
@@ -182,7 +199,7 @@ class Simulation:
         self.sgain = np.array(gain, dtype=np.float64)
         self.svmax = np.array(vmax, dtype=np.float64)
         self.sscale = np.array(scale, dtype=np.int64).reshape(len(scale), 4)
-        self.plan = asm.plan(self.case, motions)
+        self.plan = asm.plan(self.case, motions, self.conventions)
         self.kernel = asm.compile_step(self.plan)
         self._call_chunk(0)          # compile (or load from numba's cache) now, not inside a timed stage
 
@@ -194,7 +211,9 @@ class Simulation:
 
     def _start_half_step(self):
         """v(-dt/2) = v(0) - a(0) dt/2 with a(0) from F(x(0), v(0)); then F(0) is evaluated again at x(0)
-        with v(-dt/2) in the dashpots, which is what YADE and LIGGGHTS compute from that same start (C10)."""
+        with v(-dt/2) in the dashpots, which is what YADE and LIGGGHTS compute from that same start (C10).
+        Convention ``start_stage_walls`` (YADE, reference_dem.conventions): that second F(0) with the first
+        stage's prescribed wall velocities."""
         dt, g = self.case.dt, self.p[asm.P_G]
         h0, wh0 = self.hist.copy(), self.whist.copy()
         self._forces()
@@ -202,19 +221,26 @@ class Simulation:
         self.vel[:, 1] -= 0.5 * dt * (self.force[:, 1] * self.inv_m - g)
         if self.plan.rotation:
             self.omega -= 0.5 * dt * self.torque * self.inv_I
-        if self.plan.dashpots or self.plan.rotation:       # forces that depend on the velocity
+        stage_walls = "start_stage_walls" in self.conventions and self._first_stage_velocities()
+        if self.plan.dashpots or self.plan.rotation or stage_walls:   # forces that depend on the velocity
             self.hist[:], self.whist[:] = h0, wh0            # F(0) adds one increment to the histories, once
             self._forces()
-        self.acc[:] = 0.0
         # The first kick books F(0)'s dissipated power (dashpots, rolling resistance) and wall work over a
         # whole step with v(0); only the half step after t = 0 belongs to the run, so half of it is credited
-        # back here (each effect's start_credit).
-        for name, _ in self.plan.active:
-            credit = getattr(effects.MODULES[name], "start_credit", None)
-            if credit is not None:
-                acc = next(iter(effects.MODULES[name].SPEC.acc))
-                self.acc[effects.INDEX["A_" + acc]] += credit(self, dt, g)
-        self.acc[asm.A_WALLWORK] += 0.5 * dt * float(np.sum(self.wforce[self.moving] * self.wvel[self.moving]))
+        # back (each effect's start_credit).
+        restart.start_account(self)
+
+    def _first_stage_velocities(self) -> bool:
+        """Convention start_stage_walls (YADE): the walls the first stage moves at a prescribed velocity move
+        in F(0) already (velocities set in wvel and wvel_prev); True if any wall's velocity changed."""
+        changed = False
+        for k, w in enumerate(self.case.walls):
+            m = self.case.stages[0].walls[w.name]
+            if m.kind == "velocity" and tuple(self.wvel[k]) != tuple(m.velocity):
+                self.wvel[k] = m.velocity
+                self.wvel_prev[k] = m.velocity
+                changed = True
+        return changed
 
     # -------------------------------------------------------------- stepping
     def _call_chunk(self, nsteps: int) -> int:
@@ -279,23 +305,10 @@ class Simulation:
     RUNAWAY = 1.0     # balance error above all the energy the run was given: created by the integration
 
     def check_runaway(self, e: dict) -> None:
-        """A finite blow-up: the energy account's error exceeds everything the run was given (initial energy,
-        work of gravity and walls, all dissipation). Raises EngineFailedError naming the step and the disc with
-        the largest kinetic energy."""
-        given = (abs(self.e0) + abs(e["w_gravity"]) + abs(e["w_walls"]) + abs(e["d_dashpot"]) + abs(e["d_slip"])
-                 + abs(e["d_break"]))
-        # floor: the spring energy of an overlap of 1 % of the smallest radius on every disc, so that the
-        # onset error of the first contacts in a scene that starts at rest is not taken for a runaway
-        floor = 0.5 * self.p[asm.P_KN] * (0.01 * float(self.rad.min())) ** 2 * self.n
-        err = e.get("e_balance_error", 0.0)
-        if abs(err) > self.RUNAWAY * given + floor:
-            v, w = self.whole_step_velocity()
-            ke = 0.5 * self.mass * np.sum(v * v, axis=1) + 0.5 * self.inertia * w * w
-            k = int(np.argmax(ke))
-            raise EngineFailedError(
-                f"energy runaway at step {self.step} (t = {self.t:.6g} s): the energy account's error "
-                f"{err:.3g} J exceeds all the energy the run was given ({given:.3g} J); disc {k} carries "
-                f"{ke[k]:.3g} J of kinetic energy: the integration is unstable, the run blew up (lower time.dt)")
+        """A blow-up, at a series row: a non-finite energy term, an energy account's error above everything the
+        run was given, or energy created beyond the completion contract's bound (``reference_dem.runaway``).
+        Raises EngineFailedError naming the step and the disc with the largest kinetic energy."""
+        runaway.check(self, e)
 
     def kinetic_energy(self) -> float:
         e = self.energies()
@@ -410,7 +423,8 @@ class Simulation:
         return True
 
     def state(self) -> dict:
-        """The state at step n as a packing file any engine can start from (whole-step velocities)."""
+        """The state at step n as a packing file any engine can start from (whole-step velocities), with the
+        reference's contact history and exact integrator state (``history``, ``reference_dem.restart``)."""
         from .case import STATE_FORMAT
         v, w = self.whole_step_velocity()
         return {"format": STATE_FORMAT, "case": self.case.name, "stage": self.stage_name, "step": self.step,
@@ -419,8 +433,9 @@ class Simulation:
                               "vx": v[:, 0].tolist(), "vy": v[:, 1].tolist(), "omega": w.tolist()},
                 "walls": [{"name": wl.name, "point": self.wpoint[k].tolist(), "normal": self.wnormal[k].tolist()}
                           for k, wl in enumerate(self.case.walls)],
-                "note": "contact history (tangential springs) is not part of a state: a run from it starts "
-                        "with zero tangential spring forces"}
+                "history": restart.history_table(self),
+                "note": "particles: whole-step velocities, what any engine starts from; history: the reference's "
+                        "contact history and leapfrog state (engine option history = keep / continue / reset)"}
 
     def begin_stage(self, stage) -> None:
         self.stage_name = stage.name
@@ -445,13 +460,17 @@ class Simulation:
                                self.contacts_table())
 
 
-def run_case(case, out_dir, command=None, force_dt: bool = False, progress=None, case_text: str | None = None):
-    """Run all stages of a case into ``out_dir`` in the common result format. Returns the meta dict."""
+def run_case(case, out_dir, command=None, force_dt: bool = False, progress=None, case_text: str | None = None,
+             history: str = "keep", conventions=()):
+    """Run all stages of a case into ``out_dir`` in the common result format. Returns the meta dict.
+    ``history``: how a case from a saved state starts (``Simulation``); meta['history'] says what it did.
+    ``conventions``: engine conventions reproduced (``reference_dem.conventions``; meta['conventions'])."""
     import numba
     from . import __version__
-    from .results import RunWriter
+    from .results import ENERGY_COLUMNS, RunWriter
     t_start = time.perf_counter()
-    sim = Simulation(case, force_dt=force_dt)      # raises TimeStepError before anything is written
+    # raises TimeStepError before anything is written
+    sim = Simulation(case, force_dt=force_dt, history=history, conventions=conventions)
     meta = {
         "case_name": case.name, "case_file": case.source, "case": case.raw,
         "engine": {"name": "reference", "version": __version__, "numba": numba.__version__,
@@ -464,17 +483,20 @@ def run_case(case, out_dir, command=None, force_dt: bool = False, progress=None,
         "velocity_convention": "whole-step",
         "specimen": dict(case.specimen) if case.specimen else None,
         "solid_area": float(np.sum(np.pi * sim.rad ** 2)),
+        **({"history": sim.history} if sim.history is not None else {}),     # a run from a saved state
+        **({"start_step": sim.step} if sim.step else {}),     # history = continue: the saved run's step count
+        **({"conventions": list(sim.conventions)} if sim.conventions else {}),   # engine conventions reproduced
     }
     writer = RunWriter(out_dir, meta, case_text if case_text is not None else _case_text(case), 
                        [w.name for w in case.walls])
-    writer.series(sim.series_row())
-    writer_snap_label = "initial"
-    sim.stage_name = case.stages[0].name
-    sim.write_snapshot(writer, writer_snap_label)
     reports = []
-    try:
+    try:                                         # from the first row on: every exit finishes the run directory
+        sim.record_series(writer)                # row 0 (stage ''), its account checked: a non-finite start fails
+        sim.stage_name = case.stages[0].name
+        sim.write_snapshot(writer, "initial")
         for stage in case.stages:
             reports.append(sim.run_stage(stage, writer, progress))
+        e = sim.energies()
     except KeyboardInterrupt:
         writer.finish("interrupted", steps=sim.step, error="interrupted by the user",
                       wall_time_s=time.perf_counter() - t_start)
@@ -486,13 +508,15 @@ def run_case(case, out_dir, command=None, force_dt: bool = False, progress=None,
         writer.finish("failed", steps=sim.step, error=f"{type(e).__name__}: {e}",
                       wall_time_s=time.perf_counter() - t_start)
         raise
-    e = sim.energies()
     wall = time.perf_counter() - t_start
+    # completion.verify reads the written files back: a problem there writes 'failed' and raises ResultError
     writer.finish("complete", steps=sim.step, t_end=sim.t, wall_time_s=wall,
                   step_time_us=1e6 * sum(r.wall_time_s for r in reports) / max(sim.step, 1),
                   stages=[r.__dict__ for r in reports], plan=sim.plan.effects(),
                   energy={"balance_error_J": e["e_balance_error"],
-                          "balance_error_rel": e["e_balance_error"] / sim.energy_scale(e)})
+                          "balance_error_rel": e["e_balance_error"] / sim.energy_scale(e),
+                          "terms": [c for c in ENERGY_COLUMNS if c != "e_balance_error"],
+                          "source": "reference: the step's own accumulators"})
     return writer.meta
 
 
@@ -501,16 +525,21 @@ def _case_text(case) -> str:
     return "# case as run (JSON of the validated TOML tables)\n# " + json.dumps(dict(case.raw), default=str) + "\n"
 
 
-def run_protocol(case, out_dir, command=None, force_dt: bool = False, progress=None, case_text=None) -> dict:
+def run_protocol(case, out_dir, command=None, force_dt: bool = False, progress=None, case_text=None,
+                 history: str = "keep", conventions=()) -> dict:
     """Run a case; with branches: main stages into OUT/prepare, the saved state as OUT/initial_state.json,
-    then each branch from that one state into OUT/<branch>. Returns {run name: meta}."""
+    then each branch from that one state into OUT/<branch> (``history = 'keep'``: with its contact history and
+    exact integrator state, as the paper's protocol; ``'reset'``: from whole-step velocities, no history).
+    Returns {run name: meta}."""
     import shutil
     from pathlib import Path
     from .case import branch_case, read_state
     out = Path(out_dir)
     if not case.branches:
-        return {case.name: run_case(case, out, command, force_dt, progress, case_text)}
-    metas = {"prepare": run_case(case, out / "prepare", command, force_dt, progress, case_text)}
+        return {case.name: run_case(case, out, command, force_dt, progress, case_text, history=history,
+                                    conventions=conventions)}
+    metas = {"prepare": run_case(case, out / "prepare", command, force_dt, progress, case_text, history=history,
+                                 conventions=conventions)}
     saved = [st for st in case.stages if st.save_state][-1]
     state_path = out / "initial_state.json"
     shutil.copyfile(out / "prepare" / f"state_{saved.name}.json", state_path)
@@ -518,5 +547,6 @@ def run_protocol(case, out_dir, command=None, force_dt: bool = False, progress=N
     for b in case.branches:
         bc = branch_case(case, b, state, state_path=state_path.resolve())
         from .case import dump_toml
-        metas[b.name] = run_case(bc, out / b.name, command, force_dt, progress, dump_toml(bc.raw))
+        metas[b.name] = run_case(bc, out / b.name, command, force_dt, progress, dump_toml(bc.raw), history=history,
+                                 conventions=conventions)
     return metas

@@ -48,3 +48,8 @@ class EngineFailedError(CrossdemError):
 
 class ResultError(CrossdemError):
     """Raised while reading results: a run directory that is missing, incomplete or malformed."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """Raised by the command line on SIGTERM (and SIGINT; ``reference_dem.rundir.interrupts_raised``): a
+    KeyboardInterrupt, so that every engine and command marks its run 'interrupted' as on Ctrl-C."""

@@ -1,11 +1,13 @@
 """Writing files so that a reader never sees half of one: write beside, then rename.
 
 ``atomic_text(path, text)`` and ``atomic_json(path, data)`` write ``path.tmp<pid>`` in the same
-directory and ``os.replace`` it onto ``path`` (atomic on POSIX). ``jsonable`` turns numpy values,
+directory and ``os.replace`` it onto ``path`` (atomic on POSIX); a write that fails (a full disk) removes its temporary
+file and raises. ``jsonable`` turns numpy values,
 mappings and tuples into what ``json`` writes. Every module that writes a result file uses these.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from pathlib import Path
@@ -39,9 +41,9 @@ def atomic_text(path, text: str) -> None:
     try:
         tmp.write_text(text)
         os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    finally:                      # a failed write (a full disk) leaves no temporary file and raises its error
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
 
 
 def atomic_json(path, data, indent: int = 2) -> None:

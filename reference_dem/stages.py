@@ -80,7 +80,8 @@ STAGE_OPTIONS = {
     "check_every": "the criteria are evaluated every check_every steps of the stage",
     "on_timeout.warn": "criteria not met at the duration: recorded as criteria_met = false in meta.stages",
     "on_timeout.fail": "criteria not met at the duration: the run fails, naming the stage",
-    "save_state": "state_<stage>.json (positions, whole-step velocities, wall points) at the stage's end",
+    "save_state": "state_<stage>.json at the stage's end (positions, whole-step velocities, wall points; "
+                  "the reference adds its contact history and integrator state)",
     "series_every": "a series row every series_every steps of the run, and one at each stage's end",
     "snapshot_every": "a snapshot every snapshot_every steps of the run (0: stage ends only)",
     "snapshot_times": "a snapshot at each of the listed times (s from the run's start, nearest step)",

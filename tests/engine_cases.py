@@ -94,7 +94,8 @@ def read_committed(engine, name, out):
     c = load_case(src / "case.toml")
     shutil.copytree(src, out / "engine")
     (out / "case.toml").write_text((src / "case.toml").read_text())
-    meta = {"case_name": c.name, "thickness": c.thickness, "density": c.density,
+    meta = {"case_name": c.name, "thickness": c.thickness, "density": c.density, "dt": c.dt,
+            "n_particles": c.particles.n, "case": c.raw, "effects": {k: dict(v.params) for k, v in c.effects.items()},
             "walls": [{"name": w.name, "point": w.point, "normal": w.normal} for w in c.walls],
             "engine": {"name": engine}, "engine_run": {"wall_time_s": 1.0}}
     get_adapter(engine).read_output(c, out / "engine", out, meta)

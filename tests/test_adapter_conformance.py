@@ -69,9 +69,13 @@ STAGE_LAG_CHECKS = {"yade": 0, "liggghts": 1}
 # The top wall's force at the last series row but one of that case, which such a lag may shift.
 RTOL_STAGE_WALL_FORCE = 1e-3
 
-# Known deviations, marked strict: the test fails the day the deviation is fixed, to have its mark removed.
-YADE_EARLY_FORCES = pytest.mark.xfail(strict=True, reason="at t = 0 YADE's wall contacts carry the normal dashpot "
-                                      "of the wall's prescribed velocity (0.05 N), the reference's not")
+# At t = 0 YADE's wall contacts carry the normal dashpot of the first stage's wall velocity (0.05 N of the
+# platen at 0.01 m/s), the reference's not: YADE's start convention (reference_dem.conventions
+# 'start_stage_walls'). Its early contact forces are held to the reference in that convention, rerun from
+# the same initial_state.json (history reset, as an external engine starts; LIGGGHTS: no convention needed
+# for the start). Measured on phi30 (0.02 s):
+# 4.5e-4 N against the plain reference after step 0 (0.05 N at it), 7.4e-7 N in the convention.
+EARLY_FORCE_CONVENTIONS = {"yade": ("start_stage_walls",), "liggghts": ()}
 
 
 SMALL = {"head_on": head_on, "oblique": oblique, "on_floor": on_floor}
@@ -156,7 +160,7 @@ REFUSALS = {
     "tension_allow": (_set("normal_spring", "tension", "allow"), oblique,
                       {"reference": None, "yade": "tension", "liggghts": "tension", "pymunk": "tension"}),
     "wall_phi": (_set("coulomb", "wall_phi_deg", 10.0), oblique,
-                 {"reference": None, "yade": "wall_phi", "liggghts": None, "pymunk": None}),
+                 {"reference": None, "yade": None, "liggghts": None, "pymunk": None}),   # YADE: conventions=yade
     "no_coulomb": (lambda d: d["effects"].pop("coulomb"), oblique,
                    {"reference": None, "yade": None, "liggghts": "tangential_spring without coulomb", "pymunk": None}),
     "no_coulomb_walls": (lambda d: d["effects"].pop("coulomb"), on_floor,
@@ -446,7 +450,8 @@ def test_reader_refuses_unfinished_output(tmp_path, engine, name):
 @pytest.fixture(scope="module")
 def biaxial_reference(tmp_path_factory):
     out = tmp_path_factory.mktemp("biaxial_reference")
-    assert main(["run", str(BIAXIAL), "--out", str(out), "--quiet"]) == 0
+    # the external engines' branches start with the contact history reset: the reference's too (same start)
+    assert main(["run", str(BIAXIAL), "--out", str(out), "--quiet", "--engine-opt", "history=reset"]) == 0
     return out
 
 
@@ -485,9 +490,22 @@ def test_biaxial_compression_follows_the_reference_step_for_step_early(biaxial):
             assert np.max(np.abs(r.series[f"wall_{w}_x"][e] - y.series[f"wall_{w}_x"][e])) <= atol, (b, w)
 
 
-@pytest.mark.parametrize("biaxial", [pytest.param("yade", marks=YADE_EARLY_FORCES), "liggghts"], indirect=True)
-def test_biaxial_contact_forces_follow_the_reference_early(biaxial):
+def _branches_in_conventions(ref, conventions, out):
+    """The branches of the reference run ``ref`` rerun from its initial_state.json in ``conventions``."""
+    from reference_dem.case import branch_case, read_state
+    c = load_case(BIAXIAL)
+    state_path = (ref / "initial_state.json").resolve()
+    for b in c.branches:
+        bc = branch_case(c, b, read_state(state_path), state_path=state_path)
+        run_case(bc, out / b.name, case_text=dump_toml(bc.raw), history="reset", conventions=conventions)
+    return out
+
+
+@BIAXIAL_ENGINES
+def test_biaxial_contact_forces_follow_the_reference_early(biaxial, tmp_path):
+    conv = _branches_in_conventions(biaxial[2], EARLY_FORCE_CONVENTIONS[biaxial[0]], tmp_path)
     for engine, b, r, y, early, e in _early(biaxial):
+        r = load_run(conv / b)            # the reference started as the engine starts (history reset)
         atol = ATOL_BIAXIAL_EARLY_FORCE[engine]
         for k in early:
             _, cr = r.snapshot(k)
@@ -564,8 +582,6 @@ def test_whole_protocol_the_engine_cannot_hold_is_refused_before_writing(tmp_pat
     assert not out.exists()
 
 
-@pytest.mark.xfail(strict=True, reason="crossdem run checks only the branches' case before running, so a "
-                   "preparation the engine refuses exits 1 with 'the run ... is marked failed' (nothing is written)")
 @pytest.mark.parametrize("engine", REFUSED_PROTOCOL)
 def test_cli_refuses_a_whole_protocol_the_engine_cannot_hold_with_status_2(tmp_path, capsys, engine):
     out = tmp_path / "full"

@@ -42,7 +42,8 @@ def test_the_readme_example_runs_as_written(tmp_path, monkeypatch, capsys):
     assert math.isclose(e["liggghts"], e["reference"], rel_tol=RTOL_RESTITUTION)
     assert "peak_stress_ratio" in out and ns["code"] in (0, 3)
     v = ns["verdicts"]
-    assert isinstance(v, pd.DataFrame) and {"divergence", "same-start", "verification"} <= set(v.kind)
+    assert isinstance(v, pd.DataFrame) and {"divergence", "same-start"} <= set(v.kind)
+    assert "verification" not in set(v.kind)             # the verification suite: verification.csv, not a verdict
     assert (tmp_path / "runs" / "api" / "compare" / "report.md").exists()
     assert (tmp_path / "runs" / "api" / "liggghts" / "meta.json").exists()
 

@@ -229,9 +229,14 @@ def test_run_writer_without_finish_reads_as_running(tmp_path):
 
 
 def test_run_writer_finish_complete_reads(tmp_path):
+    """finish('complete') verifies the run (reference_dem.completion): a meta without the case's stages, dt or
+    n_particles cannot be complete; it is written 'failed', naming what is missing (tests/test_completion.py
+    has the complete runs)."""
     run_dir = tmp_path / "run"
-    _writer(run_dir).finish("complete", steps=0)
-    assert load_run(run_dir).meta["steps"] == 0
+    with pytest.raises(ResultError, match="not complete: meta.json: no 'dt'"):
+        _writer(run_dir).finish("complete", steps=0)
+    run = load_run(run_dir, allow_incomplete=True)
+    assert run.meta["status"] == "failed" and run.meta["steps"] == 0 and "no 'dt'" in run.meta["error"]
 
 
 def test_run_writer_over_an_old_run_marks_it_gone_first(impact_run, tmp_path):

@@ -11,7 +11,8 @@ import pytest
 from tests.helpers import require
 
 from crossdem.cli import main  # noqa: E402
-from crossdem.compare import classify_divergence, curve_rms, divergence, ensemble_test  # noqa: E402
+from crossdem.compare import Budget, classify_divergence, curve_rms, divergence, ensemble_test  # noqa: E402
+from crossdem.compare.trajectory import budget_of, classify, trajectory  # noqa: E402
 from reference_dem.case import COMPARE_DEFAULTS, load_case  # noqa: E402
 from reference_dem.results import load_run  # noqa: E402
 
@@ -49,9 +50,12 @@ def test_a_noisy_copy_within_the_ensemble_spread_passes_and_a_shift_does_not():
 def test_classifier_on_constructed_distances():
     t = np.array([0.0, 0.02, 0.04, 0.06])
     r = 0.006
-    faithful = classify_divergence(t, np.array([0.0, 1e-12, 1e-10, 1e-8]), r, TOL)
-    jump = classify_divergence(t, np.array([0.0, 1e-5, 2e-5, 3e-5]), r, TOL)
-    assert faithful["class"] == "faithful" and jump["class"] == "mismatch"
+    b = Budget(2.2e-16, 0.34, 10.0, 1e-4, r)           # R(200) = 1.5e-14 m, D = 1e-7 m
+    faithful = classify_divergence(t, np.array([0.0, 1e-15, 1e-10, 1e-8]), r, TOL, b)
+    step = classify_divergence(t, np.array([0.0, 5e-8, 2e-5, 3e-5]), r, TOL, b)
+    jump = classify_divergence(t, np.array([0.0, 1e-5, 2e-5, 7e-5]), r, TOL, b)
+    assert (faithful["class"], step["class"], jump["class"]) == ("rounding", "discretisation", "mismatch")
+    assert jump["onset_t"] == 0.06 and faithful["onset_t"] == float("inf")      # 0.01 r_min = 6e-5 m
 
 
 @pytest.fixture(scope="module")
@@ -71,9 +75,9 @@ def test_a_deliberate_model_change_is_classified_as_mismatch(state_runs):
     a, b, kt = (load_run(state_runs / x / "phi30") for x in ("a", "b", "kt"))
     r_min = 0.006
     t, d = divergence(a, b)
-    assert classify_divergence(t, d, r_min, TOL)["class"] == "faithful" and d.max() == 0.0   # deterministic
-    t, d = divergence(a, kt)
-    info = classify_divergence(t, d, r_min, TOL)
+    assert d.max() == 0.0                                                             # deterministic
+    assert classify(trajectory(a, b), budget_of(a, r_min, 9.81), TOL["divergence_onset"])["class"] == "identical"
+    info = classify(trajectory(a, kt), budget_of(a, r_min, 9.81), TOL["divergence_onset"])
     assert info["class"] == "mismatch", info
 
 
@@ -91,8 +95,11 @@ def test_compare_writes_a_report_that_renders_in_a_browser(tmp_path):
     code = main(["compare", str(CASE), "--engines", engines, "--out", str(out), "--seeds", "1,2"])
     assert code in (0, 3)
     v = pd.read_csv(out / "verdicts.csv")
-    assert {"divergence", "same-start", "ensemble", "verification"} <= set(v.kind)
-    assert (v[v.kind == "divergence"].note == "faithful").all()
+    assert {"divergence", "same-start", "ensemble", "wall", "energy balance"} <= set(v.kind)
+    assert "verification" not in set(v.kind) and "coordination_start" not in set(v.quantity)   # cannot fail
+    assert v[v.kind == "divergence"].note.str.split(";").str[0].isin(["rounding", "discretisation"]).all()
+    ver = pd.read_csv(out / "verification.csv")
+    assert set(ver.engine) == set(engines.split(",")) and ver.passed.all()
     for f in ("report.html", "report.md", "verification.csv", "divergence.png", "overlay_fig3_phi30.png"):
         assert (out / f).stat().st_size > 500, f
     exe = _chromium()

@@ -221,7 +221,7 @@ def test_a_set_path_through_an_unknown_wall_lists_the_walls(capsys):
     ("liggghts", "nP=2", ("unknown liggghts engine option 'nP': did you mean 'np'?", "valid: protocol, timeout_s, np")),
     ("yade", "precission=float128", ("did you mean 'precision'?",)),
     ("yade", "precision=float182", ("unknown precision 'float182': did you mean 'float128'?",)),
-    ("reference", "np=2", ("unknown reference engine option 'np'", "valid: (none)")),
+    ("reference", "np=2", ("unknown reference engine option 'np'", "valid: conventions, history")),
     ("pymunk", "iteration=10", ("did you mean 'iterations'",)),
 ])
 def test_an_unknown_engine_option_names_the_engines_options_and_writes_nothing(tmp_path, capsys, engine, option,

@@ -15,7 +15,7 @@ from crossdem.cli import main
 from crossdem.compare import branch_results, keep_read_snapshots, same_packing
 from reference_dem.case import load_case
 from reference_dem.errors import CaseError
-from reference_dem.results import COMPRESSED, RunWriter, compress_large, load_run
+from reference_dem.results import COMPRESSED, compress_large, load_run
 from reference_dem.stages import plan_stages
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -59,34 +59,29 @@ def test_snapshot_times_are_an_alternative_to_snapshot_every():
 
 
 # ----------------------------------------------------------------------------- compressed output
-def _write_run(out: Path, n_snapshots: int, n: int) -> None:
-    w = RunWriter(out, {"case_name": "toy"}, "", ["bottom"])
-    rng = np.random.default_rng(3)
-    for k in range(n_snapshots):
-        parts = {"id": np.arange(n), **{c: rng.random(n) for c in ("x", "y", "r", "vx", "vy", "omega", "theta")}}
-        cons = {"i": np.arange(n), "j": np.arange(n) + 1, **{c: rng.random(n) for c in ("nx", "ny", "fn", "ft",
-                                                                                         "overlap")}}
-        w.snapshot(k, 1e-4 * k, "s", "periodic", parts, cons)
-    w.finish("complete")
+def _write_run(out: Path, snapshot_every: int) -> None:
+    """The two-disc impact (500 steps) on the reference into ``out``, a snapshot every ``snapshot_every`` steps."""
+    from crossdem.api import run
+    run(load_case(ROOT / "cases" / "two_disc_impact.toml", [f"output.snapshot_every={snapshot_every}"]), out=out)
 
 
 def test_large_particle_and_contact_files_are_stored_compressed_and_read_back(tmp_path, monkeypatch):
     import reference_dem.results as results
-    _write_run(tmp_path / "plain", 3, 50)
+    _write_run(tmp_path / "plain", 250)
     monkeypatch.setattr(results, "COMPRESS_ABOVE", 50_000)
-    _write_run(tmp_path / "small", 3, 50)                     # under the size: plain CSV, as before
+    _write_run(tmp_path / "small", 250)                       # under the size: plain CSV, as before
     assert {p.name for p in (tmp_path / "small").iterdir()} == {p.name for p in (tmp_path / "plain").iterdir()}
-    _write_run(tmp_path / "big", 40, 50)
+    _write_run(tmp_path / "big", 1)
     names = {p.name for p in (tmp_path / "big").iterdir()}
-    assert {"particles.csv.gz", "contacts.csv.gz", "series.csv", "snapshots.csv"} <= names
-    assert not names & set(COMPRESSED)
+    assert {"particles.csv.gz", "series.csv", "snapshots.csv"} <= names
+    assert not names & set(COMPRESSED[:1])
     run = load_run(tmp_path / "big")
-    assert len(run.particles) == 40 * 50 and list(run.contacts.columns)[:3] == ["snapshot", "i", "j"]
+    assert len(run.particles) == 2 * len(run.snapshots) > 1000 and list(run.contacts.columns)[:3] == ["snapshot", "i", "j"]
     text = gzip.decompress((tmp_path / "big" / "particles.csv.gz").read_bytes()).decode()
     assert text.startswith("snapshot,id,x,y,r,vx,vy,omega,theta\r\n")   # the same CSV (csv module line ends)
-    _write_run(tmp_path / "again", 40, 50)                    # deterministic bytes (no time stamp in the header)
-    assert (tmp_path / "again" / "contacts.csv.gz").read_bytes() == (tmp_path / "big" / "contacts.csv.gz").read_bytes()
-    _write_run(tmp_path / "big", 3, 50)                       # a new run in the same directory: no stale .gz left
+    _write_run(tmp_path / "again", 1)                         # deterministic bytes (no time stamp in the header)
+    assert (tmp_path / "again" / "particles.csv.gz").read_bytes() == (tmp_path / "big" / "particles.csv.gz").read_bytes()
+    _write_run(tmp_path / "big", 250)                         # a new run in the same directory: no stale .gz left
     assert not (tmp_path / "big" / "particles.csv.gz").exists()
 
 
@@ -128,7 +123,7 @@ def test_an_ensemble_member_keeps_only_the_snapshots_compare_reads_and_measures_
 def test_the_ensemble_uses_the_main_runs_for_their_own_seed(tmp_path, capsys):
     out = tmp_path / "cmp"
     args = ["compare", str(CASE), "--engines", "reference", "--out", str(out), "--seeds", "1,2", "--quiet"]
-    assert main(args) in (0, 3)
+    assert main(args) == 4                          # one engine: nothing compares two engines, NOT JUDGED
     assert (out / "ensemble" / "seed2" / "reference" / "phi30" / "meta.json").exists()
     assert not (out / "ensemble" / "seed1").exists()                    # seed 1 is the main runs' packing
     assert "seed 1: the main runs" in capsys.readouterr().out

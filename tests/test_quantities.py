@@ -127,7 +127,7 @@ def _old_sweep_cut(run, d: Path):
     snaps.to_csv(d / "snapshots.csv", index=False)
     run.particles[run.particles.snapshot.isin(keep)].to_csv(d / "particles.csv", index=False)
     run.contacts[run.contacts.snapshot.isin(keep)].to_csv(d / "contacts.csv", index=False)
-    return load_run(d)
+    return load_run(d, allow_changed=True)         # (written here: not the files its manifest lists)
 
 
 def _on_disk(run, stage, d: Path):
@@ -137,7 +137,7 @@ def _on_disk(run, stage, d: Path):
     atomic_json(d / "meta.json", dict(run.meta, status="complete"))
     for name in ("series", "snapshots", "particles", "contacts"):
         getattr(cut, name).to_csv(d / f"{name}.csv", index=False)
-    return load_run(d)
+    return load_run(d, allow_changed=True)
 
 
 def _same(a: dict, b: dict) -> bool:

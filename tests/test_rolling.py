@@ -146,8 +146,9 @@ def test_pymunk_and_yade_refuse_it_with_every_reason():
     assert "rolling_resistance" in msg and "no rolling-resistance torque" in msg and "[specimen]" in msg
     with pytest.raises(UnsupportedEffectError) as e:
         YadeAdapter().check(case)
-    msg = str(e.value)       # the constant torque, the elastic |Fn| and the frictional floor: all three named
-    assert "model = constant" in msg and "normalized" in msg and "normal_force" in msg and "wall_phi_deg" in msg
+    msg = str(e.value)       # the constant torque and the elastic |Fn|: both named (frictional walls run on YADE)
+    assert "model = constant" in msg and "normalized" in msg and "normal_force" in msg
+    assert "wall_phi_deg" not in msg
 
 
 def squeezed_spin() -> dict:

@@ -140,7 +140,7 @@ def test_checks_catch_planted_faults(reference, tmp_path):
     p.loc[(p.snapshot == 5) & (p.id == 1), "x"] = p.loc[(p.snapshot == 5) & (p.id == 0), "x"].to_numpy() + 1e-4
     p.loc[(p.snapshot == 7) & (p.id == 0), "omega"] = np.nan
     p.to_csv(run_dir / "particles.csv", index=False)
-    run = load_run(run_dir)
+    run = load_run(run_dir, allow_changed=True)         # (the manifest would refuse the edited file)
     assert S.nonfinite_data(run) == ["omega"]
     assert S.centre_inside(run)["min_centre_dist_over_Rmax"] < 0.1
     case = load_case(SUITE / "05a_wall_impact_4x.toml")
@@ -149,9 +149,9 @@ def test_checks_catch_planted_faults(reference, tmp_path):
     p = pd.read_csv(tmp_path / "wall" / "particles.csv")
     p.loc[p.snapshot == 3, "x"] = 0.2                   # past the right wall at x = 0.1
     p.to_csv(tmp_path / "wall" / "particles.csv", index=False)
-    bc = S.box_clearance(load_run(tmp_path / "wall"), case)
+    bc = S.box_clearance(load_run(tmp_path / "wall", allow_changed=True), case)
     assert bc["min_wall_clearance_R"] < 0 and bc["at_wall"] == "right"
-    geo = S.wall_geometry(load_run(tmp_path / "wall"), case)
+    geo = S.wall_geometry(load_run(tmp_path / "wall", allow_changed=True), case)
     assert geo["overlap_mismatch_R"] > 1.0             # the file's contacts say nothing about that penetration
 
 

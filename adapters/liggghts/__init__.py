@@ -35,14 +35,19 @@ Differences that remain (measured in tests/test_liggghts.py): LIGGGHTS projects 
 displacement onto the new tangent plane where the reference turns it exactly (O(dtheta^2) per
 step); after a stage change a servo-mesh wall follows its new motion one step late (LIGGGHTS
 computes a servo's velocity at the end of a step, before the stage check); the rotation angle
-theta is not integrated (NaN); the series has kinetic energies only.
+theta is not integrated (NaN); LIGGGHTS reports no dissipation, so d_dashpot, d_slip, d_break (and the
+balance error) are NaN where the case dissipates (energy.py: every other term of the reference's account is
+in every series row).
 
 Reader: LIGGGHTS' own output (rows printed at the chunk ends, ``write_dump`` snapshots) into the
 common format. The local computes recompute forces at the end of the step with the whole-step
 velocities, so the reader rebuilds each contact force as LIGGGHTS applied it: the overlap and the
 shear history as dumped, the half-step velocities v(n-1/2) = v(n) - dt f(n) / 2m of both bodies,
 the wall's velocity in that step (fixed walls 0, moved walls their stage velocity, servo walls
-from a two-step window of their position).
+from a two-step window of their position). It is strict (strict.py): every raw file whole, every row parsed
+and finite, every stage, series row, snapshot and dump frame where the schedule of ``plan_stages`` puts it,
+every disc in every particle frame, and the done marker ``lig_done.txt`` holding what the deck wrote at its
+end (tag, step, time, atoms, stage); anything else is a ResultError naming the file and what is wrong.
 """
 from __future__ import annotations
 
@@ -125,12 +130,25 @@ class LiggghtsAdapter(ExternalAdapter):
                 where.setdefault(reason, []).append(name)
         return [(f"{what} (branch {', '.join(names)})", why) for (what, why), names in where.items()]
 
-    def check(self, case) -> None:
+    check_options = ("protocol",)      # engine options check() needs (api.engine_ready passes them)
+
+    def check(self, case, protocol: str = "reference") -> None:
         # the effects' own declarations for LIGGGHTS (reference_dem/effects/*.py, SPEC.engines["liggghts"]), the
-        # stage options, the walls, all at once (ExternalAdapter.check), for each branch LIGGGHTS runs
+        # stage options, the walls, all at once (ExternalAdapter.check), for each case LIGGGHTS runs: each branch,
+        # and with protocol = 'engine' the preparation stages too (refused here, before anything is written)
         branches = self._branch_cases(case)
-        for bc in branches.values() if branches is not None else [case]:
+        runs = list(branches.values()) if branches is not None else [case]
+        if branches is not None and protocol == "engine":
+            import json
+            from reference_dem.case import case_from_dict
+            raw = {k: v for k, v in dict(case.raw).items() if k not in ("branches", "compare")}
+            runs.insert(0, case_from_dict(json.loads(json.dumps(raw, default=list)), source=case.source))
+        for bc in runs:
             super().check(bc)
+
+    def run(self, case, out_dir, protocol: str = "reference", **options) -> dict:
+        self.check(case, protocol)          # the preparation of protocol = 'engine' included, before any file
+        return super().run(case, out_dir, protocol=protocol, **options)
 
     def wall_refusals(self, case) -> list[tuple[str, str]]:
         return off_axis(case.walls, AXIS_ALIGNED)

@@ -9,11 +9,15 @@ import numpy as np
 from reference_dem.stages import plan_stages
 
 from ..external import PROGRESS_TAG, fmt as _f, wall_axis
+from . import energy
+from .schedule import criteria, snapshot_at
+from .strict import DONE_TAG
 
 PROGRESS_LINES = 100           # progress lines per stage, about (crossdem's display; none is read back)
 
 HUGE_TARGET = 2.0 ** 996     # servo target of a wall moving at a prescribed speed (|F| is lost against it)
 STRIP_DIAMETERS = 3.0        # strip length in disc diameters (long triangles trip an assertion, see the notes)
+PARTICLE_DUMP = "id type x y vx vy omegaz fx fy tqz radius mass"     # the columns of lig_particles.dump
 
 
 AXIS_ALIGNED = "LIGGGHTS mesh walls here are axis-aligned strips spanning the box"
@@ -204,7 +208,7 @@ def start_state(case):
     velocities v_L are solved so that LIGGGHTS' first half kick v_L + dt a_setup(v_L)/2 gives the
     reference's v(-dt/2) (C10). Returns x(-dt), v_L, omega_L, wall points at -dt."""
     from reference_dem.engine import Simulation
-    sim = Simulation(case, force_dt=True)         # v(-dt/2) = v(0) - a(0) dt/2 from F(x(0), v(0))
+    sim = Simulation(case, force_dt=True, history="reset")   # no history, as the engine: v(-dt/2) = v(0) - a(0) dt/2
     dt = case.dt
     vh = sim.vel.copy()
     wh = sim.omega.copy() if case.has("tangential_spring") else np.asarray(case.particles.omega, float).copy()
@@ -304,37 +308,6 @@ def _servo_definition(case, k: int, w) -> list[str]:
     if st is None:
         return L + [head + " target_val 1.0 kp 1.0", f"fix_modify w{k} integrate stop   # at rest until it moves"]
     return L + [head + f" target_val {_f(st[0])} kp {_f(st[1])}"]
-
-
-def _criteria(case, st, k_stage: int) -> str:
-    names = [w.name for w in case.walls]
-    rot = case.has("tangential_spring")
-    terms = []
-    for c, v in st.until.items():
-        if c == "kinetic_energy_below":
-            terms.append(f"((v_ket{'+v_ker' if rot else ''})<{_f(v)})")
-        elif c == "servo_force_within":
-            servo = [(k, st.walls[n]) for k, n in enumerate(names) if st.walls[n].kind == "servo"]
-            if not servo:
-                terms.append("0")
-            for k, m in servo:
-                terms.append(f"(abs(abs(v_w{k}fn)-{_f(m.target_force)})/{_f(m.target_force)}<{_f(v)})")
-        elif c == "axial_strain_above":
-            terms.append(f"((v_H0-v_H)/v_H0>{_f(v)})")
-        elif c == "wall_force_above":
-            for wname, f in v.items():
-                terms.append(f"(abs(v_w{names.index(wname)}fn)>{_f(f)})")
-    return "&&".join(terms) if terms else "0"
-
-
-def _snapshot_at(steps, total: int) -> list[str]:
-    """Equal-style variables for snapshots at the listed run steps (sorted): ``tosnap``, the steps to the next
-    one (after the last: more than the stage can run), and ``snapdue``, 1 at one of them."""
-    terms = [f"(v_stepnow<{steps[0]})*({steps[0]}-v_stepnow)"]
-    terms += [f"((v_stepnow>={a})&&(v_stepnow<{b}))*({b}-v_stepnow)" for a, b in zip(steps, steps[1:])]
-    terms.append(f"(v_stepnow>={steps[-1]})*{total + 1}")
-    return [f"variable tosnap equal {'+'.join(terms)}",
-            f"variable snapdue equal {'+'.join(f'(v_stepnow=={s})' for s in steps)}"]
 
 
 def deck(case) -> dict[str, str]:
@@ -463,7 +436,7 @@ def deck(case) -> dict[str, str]:
             for k, w in enumerate(case.walls)))
     else:
         L.append("variable wc atom 0.0")
-    L += ["compute red all reduce sum v_ekt v_ekr c_cont v_wc",
+    L += ["variable my atom mass*y", "compute red all reduce sum v_ekt v_ekr c_cont v_wc v_my",
           "variable ket equal c_red[1]", "variable ker equal c_red[2]",
           "variable ncon equal c_red[3]/2+c_red[4]",
           "# thermo at the end of every run also makes these computes current for the checks between runs",
@@ -471,16 +444,20 @@ def deck(case) -> dict[str, str]:
           "thermo_modify norm no lost error", f"thermo {max(case.series_every, 1000)}"]
     se, sn = case.series_every, case.snapshot_every
     wall_cols = [f"w{k}_{c}" for k in range(nw) for c in ("x", "y", "fx", "fy")]
-    row = ",".join(["${stepnow}"] + [f"${{w{k}{c}}}" for k in range(nw) for c in ("x", "y", "fx", "fy")]
-                   + ["${ncon}", "${ket}", "${ker}"])
-    title = ",".join(["step"] + wall_cols + ["n_contacts", "e_kin_trans", "e_kin_rot"])
-    series_cmd = f"print '{row}' append lig_series.csv screen no"
-    L.append(f'print "{title}" file lig_series.csv screen no')
-    if se == 1:
-        L.append(f'fix series all print 1 "{row}" append lig_series.csv screen no title none')
     L += ["compute pp all pair/gran/local id history delta"]
     if nw:
         L.append("compute pw all wall/gran/local id history delta")
+    e_title, e_row = energy.series_extra(case)
+    e_defs, e_cmds = energy.deck_lines(case, every_step=(se == 1))
+    L += e_defs
+    row = ",".join(["${stepnow}"] + [f"${{w{k}{c}}}" for k in range(nw) for c in ("x", "y", "fx", "fy")]
+                   + ["${ncon}", "${ket}", "${ker}"] + e_row)
+    title = ",".join(["step"] + wall_cols + ["n_contacts", "e_kin_trans", "e_kin_rot"] + e_title)
+    series_cmds = [f"print '{row}' append lig_series.csv screen no"] + e_cmds     # one series row
+    series_cmd = " ".join(f'"{c}"' for c in series_cmds)                          # (as the commands of an if)
+    L.append(f'print "{title}" file lig_series.csv screen no')
+    if se == 1:
+        L.append(f'fix series all print 1 "{row}" append lig_series.csv screen no title none')
     fmt7 = " ".join(["%.17g"] * 7)
     snap_vals = ["${stepnow}", "${stagek}", "${snapcode}"]
     snap_cols = ["step", "stage", "code"]
@@ -492,7 +469,7 @@ def deck(case) -> dict[str, str]:
             snap_cols += [f"w{k}_ax", f"w{k}_ay"]
     # snapshot commands (single quotes inside, so that an if can run them: include is not allowed there)
     S = [f"print '{','.join(snap_vals)}' append lig_snapshots.csv screen no",
-         "write_dump all custom lig_particles.dump id type x y vx vy omegaz fx fy tqz radius mass modify append yes "
+         f"write_dump all custom lig_particles.dump {PARTICLE_DUMP} modify append yes "
          "format '%d %d " + " ".join(["%.17g"] * 10) + "'",
          "write_dump all local lig_pairs.dump " + " ".join(f"c_pp[{i}]" for i in range(1, 8))
          + f" modify append yes format '{fmt7}'"]
@@ -507,7 +484,7 @@ def deck(case) -> dict[str, str]:
     L += ["# the first step, from x(-dt) to x(0): F(0) with v(-dt/2) and one shear increment, as the reference",
           "variable stagek equal 0", "run 1 post no"]
     if se != 1:
-        L.append(series_cmd)
+        L += series_cmds
     L += ["variable snapcode equal 0"] + S + [""]
     plans = plan_stages(case)           # the schedule (reference_dem.stages): steps, check points, on_timeout
     reach = 0
@@ -519,7 +496,7 @@ def deck(case) -> dict[str, str]:
         moved = [i for i in range(nw) if kinds[i] == "moved"]
         if moved:
             L.append("next " + " ".join(f"w{i}vxl w{i}vyl" for i in moved))
-        L += _motion_commands(case, st.walls, kinds, first=(k == 0))
+        L += _motion_commands(case, st.walls, kinds, first=(k == 0)) + energy.stage_lines(case, st)
         L.append("variable s0 equal ${stepnow}")
         if case.specimen:
             L.append("variable H0 equal ${H}")
@@ -534,7 +511,7 @@ def deck(case) -> dict[str, str]:
             c = st.check_every
             parts.append("tocheck")
             L.append(f"variable tocheck equal {c}-(v_dn%{c})")
-            L.append(f"variable crit equal {_criteria(case, st, k)}")
+            L.append(f"variable crit equal {criteria(case, st, k)}")
             L.append(f"variable checkok equal ((v_dn%{c})==0)&&v_crit")
         reach += total                  # the furthest run step this stage can reach
         at = [s for s in plan.snapshot_steps if s <= reach]     # [output] snapshot_times as run steps
@@ -544,7 +521,7 @@ def deck(case) -> dict[str, str]:
             L.append(f"variable snapdue equal (v_stepnow%{sn})==0")
         elif at:
             parts.append("tosnap")
-            L += _snapshot_at(at, total)
+            L += snapshot_at(at, total)
         if se != 1:
             parts.append("toseries")
             L.append(f"variable toseries equal {se}-(v_stepnow%{se})")
@@ -568,7 +545,7 @@ def deck(case) -> dict[str, str]:
             L += [f"label loop_{k}", "run ${chunk} pre no post no",
                   f"if \"${{progdue}} > 0\" then '{progress}\"'" if base else progress + '"']
             if se != 1:
-                L.append(f'if "${{seriesdue}} > 0" then "{series_cmd}"')
+                L.append(f'if "${{seriesdue}} > 0" then {series_cmd}')
             if sn or at:
                 L.append('if "${snapdue} > 0" then "variable snapcode equal 1" ' + snapshot_if)
             if st.until:
@@ -576,7 +553,7 @@ def deck(case) -> dict[str, str]:
             L += [f'if "${{dn}} >= {total}" then "variable reason equal 0" "jump SELF end_{k}"',
                   f"jump SELF loop_{k}", f"label end_{k}"]
         if se != 1:
-            L += [f'if "${{seriesdue}} == 0" then "{series_cmd}"']
+            L += [f'if "${{seriesdue}} == 0" then {series_cmd}']
         L += ["variable snapcode equal 2"] + S
         L.append(f'print "{k},${{stepnow}},${{reason}}" append lig_stages.csv screen no')
         L.append(progress + ' ${reason}"')
@@ -585,7 +562,9 @@ def deck(case) -> dict[str, str]:
         L.append("")
     if any(plan.fails_on_timeout for plan in plans):
         L.append("label stages_failed")
-    L += ['print "${stepnow}" file lig_done.txt screen no', ""]
+    # the done marker: what the deck knows at its end (run step, time, atoms, stage), checked by the reader
+    L += ["variable tnow equal (step-1)*dt", "variable natoms equal atoms",
+          f'print "{DONE_TAG} ${{stepnow}} ${{tnow}} ${{natoms}} ${{stagek}}" file lig_done.txt screen no', ""]
     files["in.deck"] = "\n".join(L)
     return files
 

@@ -8,33 +8,15 @@ import numpy as np
 
 from reference_dem.errors import ResultError
 
-from reference_dem.stages import stage_reports
+from reference_dem.results import ENERGY_COLUMNS
+from reference_dem.stages import plan_stages, stage_reports
 
-from .deck import contact_params, wall_kinds
+from . import strict
+from .deck import PARTICLE_DUMP, contact_params, wall_kinds
+from .energy import account
 
 SLIP_TOL = 1e-12             # |kt shear| >= cap (1 - SLIP_TOL): the contact slid in its last step
 VERSION_PREFIX = "LIGGGHTS (Version"
-
-
-def _blocks(path: Path):
-    """Frames of a LAMMPS text dump (custom or local): yields (step, column names, 2D float array)."""
-    with open(path) as fh:
-        lines = fh.read().split("\n")
-    i, n = 0, len(lines)
-    while i < n:
-        if not lines[i].startswith("ITEM: TIMESTEP"):
-            i += 1
-            continue
-        step = int(lines[i + 1])
-        count = int(lines[i + 3])
-        j = i + 4
-        while not lines[j].startswith("ITEM: ATOMS") and not lines[j].startswith("ITEM: ENTRIES"):
-            j += 1
-        cols = lines[j].split()[2:]
-        rows = lines[j + 1:j + 1 + count]
-        arr = np.array([r.split() for r in rows], dtype=float).reshape(count, len(cols))
-        yield step, cols, arr
-        i = j + 1 + count
 
 
 def _contact_force(P, delta, vn, vt, shear_t, shear_mag, mu, tangential):
@@ -53,37 +35,60 @@ def _contact_force(P, delta, vn, vt, shear_t, shear_mag, mu, tangential):
 
 def read_liggghts(case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
     """Convert LIGGGHTS' native output into the common result format (reference_dem.results)."""
-    import pandas as pd
     from reference_dem.results import RunWriter
     d = Path(engine_dir)
+    plans = plan_stages(case)
+    n = case.particles.n
     if not (d / "lig_done.txt").exists():
-        raise ResultError(f"{d}: LIGGGHTS ended without finishing its stages (no lig_done.txt)")
+        raise ResultError(f"{d / 'lig_done.txt'}: missing: LIGGGHTS ended without finishing its stages")
+    # the stage log first: a stage that timed out with on_timeout = 'fail' fails the run (EngineFailedError)
+    _, stage_rows = strict.read_csv(d / "lig_stages.csv", ["stage", "step", "reason"])
+    logged = strict.stage_ends(d / "lig_stages.csv", stage_rows, plans)
     try:
-        stages = pd.read_csv(d / "lig_stages.csv")
-    except (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
-        raise ResultError(f"{d}: unreadable LIGGGHTS output: {e}") from None
-    # meta.stages; a stage that timed out with on_timeout = 'fail' fails the run here (EngineFailedError)
-    reports = stage_reports(case, [(int(r.step), int(r.reason) == 1) for r in stages.itertuples()])
-    try:
-        ser = pd.read_csv(d / "lig_series.csv")
-        snaps = pd.read_csv(d / "lig_snapshots.csv")
-        pblocks = list(_blocks(d / "lig_particles.dump"))
-        cblocks = list(_blocks(d / "lig_pairs.dump"))
-        wblocks = list(_blocks(d / "lig_wallc.dump")) if case.walls else [None] * len(pblocks)
-    except (OSError, ValueError, IndexError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
-        raise ResultError(f"{d}: unreadable LIGGGHTS output: {e}") from None
-    if not (len(snaps) == len(pblocks) == len(cblocks) == len(wblocks)) or len(stages) != len(case.stages):
-        raise ResultError(f"{d}: LIGGGHTS output is inconsistent: {len(snaps)} snapshots listed, "
-                          f"{len(pblocks)}/{len(cblocks)} dumped, {len(stages)} of {len(case.stages)} stages")
+        reports = stage_reports(case, logged)
+    except ResultError as e:            # fewer ends than stages (an on_timeout = 'fail' stop is EngineFailedError)
+        raise ResultError(f"{d / 'lig_stages.csv'}: {e}") from None
+    ends = [e for e, _ in logged]
+    strict.check_done(d / "lig_done.txt", ends[-1], n, len(ends) - 1, case.dt)
+    cols, rows = strict.read_csv(d / "lig_series.csv")
+    ser = {c: rows[:, i] for i, c in enumerate(cols)}
+    need = ["step", "n_contacts", "e_kin_trans", "e_kin_rot", "sum_my", "w_walls_cum"]
+    need += [f"w{k}_{c}" for k in range(len(case.walls)) for c in ("x", "y", "fx", "fy")]
+    missing = [c for c in need if c not in ser]
+    if missing:
+        raise ResultError(f"{d / 'lig_series.csv'}: no column {', '.join(missing)}")
+    strict.check_series(d / "lig_series.csv", strict.integers(d / "lig_series.csv", ser["step"], "step"),
+                        strict.series_steps(ends, case.series_every))
+    strict.integers(d / "lig_series.csv", ser["n_contacts"], "n_contacts")
+    snap_cols, snaps = strict.read_csv(d / "lig_snapshots.csv")
+    strict.check_snapshots(d / "lig_snapshots.csv", snaps,
+                           strict.snapshot_rows(ends, case.snapshot_every, plans[0].snapshot_steps if plans else ()))
+    need = ["step", "stage", "code"] + [f"w{k}_{c}" for k in range(len(case.walls)) for c in ("x", "y")]
+    need += [f"w{k}_{c}" for k in range(len(case.walls)) if wall_kinds(case)[k] == "servo" for c in ("ax", "ay")]
+    missing = [c for c in need if c not in snap_cols]
+    if missing:
+        raise ResultError(f"{d / 'lig_snapshots.csv'}: no column {', '.join(missing)}")
+    snaps = [dict(zip(snap_cols, r)) for r in snaps]
+    pblocks = strict.read_dump(d / "lig_particles.dump", PARTICLE_DUMP.split())
+    strict.check_atoms(d / "lig_particles.dump", pblocks, n)
+    cblocks = strict.read_dump(d / "lig_pairs.dump", [f"c_pp[{i}]" for i in range(1, 8)])
+    wblocks = (strict.read_dump(d / "lig_wallc.dump", [f"c_pw[{i}]" for i in range(1, 8)]) if case.walls else
+               [(s["step"] + 1, [], None) for s in snaps])
+    for name, blocks in (("lig_particles.dump", pblocks), ("lig_pairs.dump", cblocks), ("lig_wallc.dump", wblocks)):
+        strict.check_frames(d / name, blocks, [s["step"] for s in snaps])
+    P = contact_params(case)
+    energies, energy_meta = account(case, d, ser, P)
     nw = len(case.walls)
     dt = case.dt
     names = [w.name for w in case.walls]
     stage_names = [st.name for st in case.stages]
-    ends = stages.step.to_numpy()
-    P = contact_params(case)
+    ends = np.asarray(ends)
     kinds = wall_kinds(case)
     case_text = (Path(out_dir) / "case.toml").read_text()
     meta = dict(meta)
+    for key, value in (("dt", case.dt), ("n_particles", n), ("case", case.raw),      # what the completion contract
+                       ("effects", {k: dict(v.params) for k, v in case.effects.items()})):   # reads (a bare meta)
+        meta.setdefault(key, value)
     version = _log_version(d / "log.liggghts")
     if version:
         meta.setdefault("engine", {})["version"] = version
@@ -93,16 +98,14 @@ def read_liggghts(case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
     def stage_of(step: int) -> int:
         return int(min(np.searchsorted(ends, step, side="left"), len(ends) - 1))
 
-    for _, r in ser.iterrows():
-        step = int(r.step)
-        row = [step, step * dt, stage_names[stage_of(step)]]
+    for i, step in enumerate(ser["step"].astype(int)):
+        row = [int(step), step * dt, stage_names[stage_of(step)]]
         for k in range(nw):
-            row += [float(r[f"w{k}_x"]), float(r[f"w{k}_y"]), float(r[f"w{k}_fx"]), float(r[f"w{k}_fy"])]
-        writer.series(row + [int(round(r.n_contacts)), float(r.e_kin_trans), float(r.e_kin_rot), nan, nan]
-                      + [nan] * 6)
+            row += [float(ser[f"w{k}_{c}"][i]) for c in ("x", "y", "fx", "fy")]
+        writer.series(row + [int(round(ser["n_contacts"][i]))] + [float(energies[c][i]) for c in ENERGY_COLUMNS])
     for s in range(len(snaps)):
-        srow = snaps.iloc[s]
-        step, ks, code = int(srow.step), int(srow.stage), int(srow.code)
+        srow = snaps[s]
+        step, ks, code = int(srow["step"]), int(srow["stage"]), int(srow["code"])
         label = ("initial", "periodic", f"end of {stage_names[ks]}")[code]
         pstep, pcols, parr = pblocks[s]
         if pstep - 1 != step:       # LIGGGHTS' step 1 is the case's step 0
@@ -184,12 +187,10 @@ def read_liggghts(case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
         cons["j"] = cons["j"].astype(int)
         writer.snapshot(step, step * dt, stage_names[ks], label, particles, cons)
     run = meta.get("engine_run", {})
-    steps = int(ser.step.iloc[-1])
+    steps = int(ser["step"][-1])
     wall = run.get("wall_time_s", nan)
     writer.finish("complete", steps=steps, t_end=steps * dt, wall_time_s=wall,
-                  step_time_us=1e6 * wall / max(steps, 1), stages=reports,
-                  energy={"balance_error_J": nan, "balance_error_rel": nan,
-                          "note": "LIGGGHTS' run reports kinetic energies only"})
+                  step_time_us=1e6 * wall / max(steps, 1), stages=reports, energy=energy_meta)
     return writer.meta
 
 

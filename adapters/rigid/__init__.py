@@ -227,6 +227,9 @@ class PymunkAdapter(ExternalAdapter):
                 "effects": {k: dict(v.params) for k, v in e.items()}, "velocity_convention": "whole-step",
                 "specimen": dict(case.specimen) if case.specimen else None,
                 "solid_area": float(np.sum(np.pi * case.particles.r ** 2))}
+        gen = case.particles.generator
+        if gen is not None and "packing" in gen:     # a run from a saved state: no contact history (no springs)
+            meta["history"] = "reset"
         writer = RunWriter(out, meta, case_text if case_text is not None else dump_toml(case.raw),
                            [w.name for w in case.walls])
         reports = []
@@ -248,6 +251,10 @@ class PymunkAdapter(ExternalAdapter):
             writer.finish("failed", steps=sim.step if sim else 0, error=str(err),
                           wall_time_s=time.perf_counter() - t_start)
             raise EngineFailedError(str(err)) from err
+        except Exception as err:             # anything unexpected: never leave a run that looks alive
+            writer.finish("failed", steps=sim.step if sim else 0, error=f"{type(err).__name__}: {err}",
+                          wall_time_s=time.perf_counter() - t_start)
+            raise
         wall = time.perf_counter() - t_start
         nan = float("nan")
         ov = sim.contacts_table()["overlap"]

@@ -97,6 +97,7 @@ class Context:
 
     def attempt(self, case, sub: str = "run", force: bool = False, hooks=()) -> Attempt:
         """Guard, adapter check, run; never raises for what an engine does."""
+        from adapters import run_into
         from reference_dem.case import dump_toml
         from reference_dem.results import load_run
         from reference_dem.timestep import check_time_step
@@ -120,9 +121,8 @@ class Context:
         cap = memory_cap() if self.is_reference else contextlib.nullcontext()
         try:
             with cap:
-                self.adapter.run(case, run_dir, force_dt=force, progress=progress,
-                                 command=["crossdem", "stability", str(self.case_path)],
-                                 case_text=dump_toml(case.raw))
+                run_into(self.adapter, case, run_dir, force_dt=force, progress=progress,
+                         command=["crossdem", "stability", str(self.case_path)], case_text=dump_toml(case.raw))
         except (EngineFailedError, ResultError) as e:
             status, msg, err = "failed", str(e), e
         except CrossdemError as e:

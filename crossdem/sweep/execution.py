@@ -63,6 +63,7 @@ def prep_done(d: Path, spec: dict) -> bool:
 def run_prep(plan: Plan, pr: Prep, out: Path, log, progress=None) -> Path:
     """The main stages of one packing, by the reference engine; returns the saved initial state's path."""
     from reference_dem.engine import run_case
+    from reference_dem.rundir import run_in
     d = out / "prepare" / pr.key
     spec = pr.spec()
     if prep_done(d, spec):
@@ -71,7 +72,9 @@ def run_prep(plan: Plan, pr: Prep, out: Path, log, progress=None) -> Path:
     atomic_json(d / "spec.json", spec, indent=INDENT)
     case = case_from_dict(pr.raw, source=str(Path(plan.case_path).resolve()))
     log(f"  prepare {pr.key}: {case.particles.n} discs, main stages by the reference engine")
-    run_case(case, d / "run", command=["crossdem", "sweep"], progress=progress, case_text=dump_toml(case.raw))
+    command = ["crossdem", "sweep"]            # the main stages only (run_case), under the run directory's lock
+    run_in(d / "run", lambda staging: run_case(case, staging, command=command, progress=progress,
+                                               case_text=dump_toml(case.raw)), command=command)
     saved = [st for st in case.stages if st.save_state][-1]
     tmp = temp_path(d / "initial_state.json")
     shutil.copyfile(d / "run" / f"state_{saved.name}.json", tmp)
@@ -173,13 +176,11 @@ def same_case(d: Path, case) -> bool:
 def execute_point(plan: Plan, p: Point, out: Path, progress=None, force_dt: bool = False) -> dict:
     """Run one point (its preparation must be done) and write its result; returns the result, or a
     record with status 'failed' / 'refused' (nothing written but the run directory's own meta)."""
-    from adapters import get_adapter
+    from adapters import get_adapter, run_into
     d = out / p.rel
     spec = p.spec(plan.preps)
     (d / "point.json").unlink(missing_ok=True)          # a stale result never outlives a new run
     same_spec = read_json(d / "spec.json") == json.loads(canon(spec))
-    d.mkdir(parents=True, exist_ok=True)
-    atomic_json(d / "spec.json", spec, indent=INDENT)
     fail = {"format": FORMAT, "axis": p.axis, "engine": p.engine, "label": p.label, "setting": p.setting}
     try:
         case = point_case(plan, p, out)
@@ -192,10 +193,11 @@ def execute_point(plan: Plan, p: Point, out: Path, progress=None, force_dt: bool
         return dict(fail, status="refused", error=str(e))
     if same_spec and status(d) == "complete" and same_case(d, case):
         pass                                              # the run completed, only its result was not written
-    else:
+    else:                   # (run_into: d is replaced whole at the run's end, its spec.json written into it)
         try:
-            adapter.run(case, d, command=["crossdem", "sweep"], case_text=dump_toml(case.raw), force_dt=force_dt,
-                        progress=progress, **p.options)
+            run_into(adapter, case, d, command=["crossdem", "sweep"], case_text=dump_toml(case.raw),
+                     force_dt=force_dt, progress=progress,
+                     then=lambda staging, _: atomic_json(staging / "spec.json", spec, indent=INDENT), **p.options)
         except CrossdemError as e:
             return dict(fail, status="failed", error=str(e).splitlines()[0][:300])
     res = point_result(plan, p, out, spec)

@@ -10,7 +10,9 @@ from .base import EffectSpec, Engine
 SPEC = EffectSpec(
     "cohesion", "paper slip law: Ft_max = Fn*tan(phi) + C", {}, table="coulomb",
     p=("COH", "COH_W"), stiffness="none",
-    engines={"yade": Engine("", lambda case: [("coulomb.cohesion", "ViscElPhys has no cohesion C")]),
+    engines={"yade": Engine("", lambda case: [
+                 (f"coulomb.{k}", "ViscElPhys has no cohesion C")
+                 for k in ("cohesion", "wall_cohesion") if case.param("coulomb", k) > 0]),
              "liggghts": Engine("", lambda case: [("coulomb.cohesion",
                                                    "tangential history has no cohesion C in the slip law")]),
              "pymunk": Engine("", lambda case: [

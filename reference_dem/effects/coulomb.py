@@ -17,15 +17,10 @@ SPEC = EffectSpec(
      "wall_cohesion": Param(default=0.0, lo=0.0, unit="N", doc="disc-wall cohesion (C4: 0; the cohesion effect)")},
     requires=("tangential_spring",), p=("TANPHI", "TANPHI_W"), acc={"SLIP": "d_slip"},
     stiffness="none",
-    engines={"yade": Engine("frictionAngle = phi (discs), 0 (walls; the pair takes the min)", lambda case: _yade(case)),
+    engines={"yade": Engine("frictionAngle = phi (discs), wall_phi (walls), each pair's angle set by Ip2's frictAngle "
+                            "MatchMaker; YADE's wall lever is R - overlap (the reference's with conventions=yade)"),
              "liggghts": Engine("coefficientFriction tan(phi) disc-disc, tan(wall_phi) disc-wall"),
              "pymunk": Engine("friction tan(phi) (Chipmunk's cap mu Fn)")})
-
-
-def _yade(case):
-    if case.param("coulomb", "wall_phi_deg") > 0:
-        return [("coulomb.wall_phi_deg > 0", "YADE's wall-contact lever arm is R - overlap, not R - overlap/2")]
-    return []
 
 
 def configure(case):
@@ -43,6 +38,15 @@ def constants(ctx):
 def tangential_limit(ctx, terms, store, stick):
     """The slip test around the sticking code; ``terms``: what other effects add to the cap."""
     tanphi = "tanphi_w" if ctx.wall else "tanphi"
+    if ctx.conv("shear_rotation_first_order") and ctx.site_tangential:
+        # YADE's cap tests the whole shear vector (its normal part fsn too) and rescales both parts
+        return ([line(f"cap = {tanphi} * fn{''.join(terms)}", "slip law (convention: YADE's |S| <= tan(phi) Fn)"),
+                 "if ft * ft + fsn * fsn > cap * cap:",
+                 "    ratio = cap / np.sqrt(ft * ft + fsn * fsn)",
+                 "    ft1 = ft * ratio",
+                 "    acc[A_SLIP] += 0.5 * (ft0 + ft1) * vt * dt - 0.5 * (ft1 * ft1 - ft0 * ft0) / kt",
+                 "    ft = ft1", "    fsn = fsn * ratio"]
+                + indent(store) + ["else:"] + indent(store + stick))
     return ([line(f"cap = {tanphi} * fn{''.join(terms)}", "slip law: Fn tan(phi) (+ C) (C9)"),
              "if abs(ft) > cap:",
              line("    ft = cap if ft > 0.0 else -cap", "elastic part (the history) rescaled to the cap"),

@@ -17,7 +17,8 @@ SPEC = EffectSpec(
     requires=("normal_spring",), p=("KT",), hist=("FT",), torque=True,
     stiffness="tangential modes with rotation: Kt, m_e = m_pair / 3 (I = m R^2 / 2), disc-disc and, if walls "
               "carry tangential force, disc-wall",
-    engines={"yade": Engine("ks = 2 Kt per body (pair Kt); YADE's lever is R - overlap/2",
+    engines={"yade": Engine("ks = 2 Kt per body (pair Kt); YADE's lever is R - overlap/2 for pairs, R - overlap for "
+                            "walls (the reference's convention wall_lever_full_overlap)",
                             lambda case: _lever(case, "YADE") + _yade_walls(case)),
              "liggghts": Engine("kt per type pair; LIGGGHTS' lever is R - overlap/2 for pairs and walls",
                                 lambda case: _lever(case, "LIGGGHTS") + _liggghts_no_slip_law(case)),
@@ -33,8 +34,13 @@ def _lever(case, engine):
 
 
 def _yade_walls(case):
+    # not the wall lever (a convention the reference reproduces), but YADE's cap: without a slip law the
+    # script sets 90 deg, and tan(90 deg) abs(Fn) is 0 where the clip zeroes Fn, so YADE releases the spring
+    # there (measured on a sticking wall impact: 9 % of the disc's travel), which the case does not do
     if not case.has("coulomb") and case.walls:
-        return [("tangential_spring without coulomb, with walls", "walls would stick with YADE's wall lever R - overlap")]
+        return [("tangential_spring without coulomb, with walls",
+                 "YADE always caps the tangential force at tan(phi) abs(Fn): where the clip zeroes Fn it releases "
+                 "the spring, which the case does not do")]
     return []
 
 
@@ -73,6 +79,8 @@ def kinematics(ctx):
     if not on_site(ctx):
         return []
     if ctx.wall:
+        if ctx.conv("wall_lever_full_overlap") and ctx.opt("tangential_spring", "lever") == "contact_point":
+            return [line("ci = (rad[i] - delta)", "convention: YADE's wall lever R - overlap"), "wsum = omega[i] * ci"]
         return [f"ci = {lever(ctx, 'rad[i]')}", "wsum = omega[i] * ci"]
     return [f"ci = {lever(ctx, 'ri')}", f"cj = {lever(ctx, 'rj')}", "wsum = omega[i] * ci + omega[j] * cj"]
 
@@ -80,13 +88,31 @@ def kinematics(ctx):
 def tangential_elastic(ctx):
     if not on_site(ctx):
         return []
+    h = ctx.hist
+    turn = []
+    if ctx.conv("shear_rotation_first_order"):
+        # YADE's ScGeom::rotate: the stored shear vector S -= S x (n_old x n_new); S = ft t + fsn n
+        turn = [f"nxo = {h}[h, H_NXO]", f"nyo = {h}[h, H_NYO]", f"fa = {h}[h, H_FT]", f"fb = {h}[h, H_FSN]",
+                line("sx = -fa * nyo + fb * nxo", "the stored vector S (world) in the old frame"),
+                "sy = fa * nxo + fb * nyo", line("sr = nxo * ny - nyo * nx", "n_old x n_new (0 when fresh)"),
+                line("ux = sx - sr * sy", "S - S x (0, 0, sr): first order, not unit"), "uy = sy + sr * sx",
+                f"{h}[h, H_NXO] = nx", f"{h}[h, H_NYO] = ny",
+                line("ft0 = ux * (-ny) + uy * nx", "its part along the new t"), line("fsn = ux * nx + uy * ny",
+                                                                                   "and along the new n")]
+    elif ctx.conv("shear_projection"):
+        # LIGGGHTS' tangential history: shear -= (shear . n) n, no rescaling: ft times n_old . n_new
+        turn = [line(f"ft0 = {h}[h, H_FT] * ({h}[h, H_NXO] * nx + {h}[h, H_NYO] * ny)",
+                     "convention: LIGGGHTS' projection"), f"{h}[h, H_NXO] = nx", f"{h}[h, H_NYO] = ny"]
     return [line("vt = vrx * (-ny) + vry * nx + wsum", "tangential relative velocity"),
-            f"ft0 = {ctx.hist}[h, H_FT]",
+            *(turn or [f"ft0 = {h}[h, H_FT]"]),
             line("ft = ft0 + kt * vt * dt", "eq. (2): incremental tangential spring")]
 
 
 def tangential_store(ctx):
-    return [f"{ctx.hist}[h, H_FT] = ft"] if on_site(ctx) else []
+    if not on_site(ctx):
+        return []
+    return [f"{ctx.hist}[h, H_FT] = ft"] + ([f"{ctx.hist}[h, H_FSN] = fsn"]
+                                           if ctx.conv("shear_rotation_first_order") else [])
 
 
 def apply(ctx):
@@ -100,7 +126,11 @@ def apply(ctx):
 def release(ctx):
     if not on_site(ctx):
         return []
-    return [f"acc[A_BREAK] += 0.5 * {ctx.hist}[h, H_FT] * {ctx.hist}[h, H_FT] / kt", f"{ctx.hist}[h, H_FT] = 0.0"]
+    # the conventions' own history (reference_dem.conventions): the previous normal, YADE's normal part
+    turned = ctx.conv("shear_projection") or ctx.conv("shear_rotation_first_order")
+    extra = (["H_NXO", "H_NYO"] if turned else []) + (["H_FSN"] if ctx.conv("shear_rotation_first_order") else [])
+    return [f"acc[A_BREAK] += 0.5 * {ctx.hist}[h, H_FT] * {ctx.hist}[h, H_FT] / kt", f"{ctx.hist}[h, H_FT] = 0.0",
+            *(f"{ctx.hist}[h, {c}] = 0.0" for c in extra)]
 
 
 def stiffness_modes(case, m, walls_tangential):

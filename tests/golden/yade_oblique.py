@@ -9,6 +9,7 @@ THICK = 0.01
 RHO = 2650.0
 NW = 0
 O.dt = DT
+ENERGY = 'full'   # the energy account (yade_control)
 
 G_ACC = 0.0   # no gravity in this case: used only to turn half-step velocities into whole-step ones
 
@@ -19,9 +20,10 @@ KT = 5000.0
 # dashpots (Rayleigh): cn = beta Kn, cs = beta Kt
 CN = 5.0
 CT = 2.5
-# coulomb: disc friction angle; walls frictionless (C4), the pair takes min(phi1, phi2)
+# coulomb: disc friction angle, and the wall's (0: frictionless, C4); the pairs' angles are set by
+# Ip2_ViscElMat_ViscElMat_ViscElPhys.frictAngle (a MatchMaker of the material ids), not min(phi1, phi2)
 PHI = math.radians(15.0)
-PHI_W = 0.0
+PHI_W = math.radians(0.0)
 dmat = O.materials.append(ViscElMat(kn=2 * KN, ks=2 * KT, cn=2 * CN, cs=2 * CT, frictionAngle=PHI, density=RHO, label='disc'))
 wmat = O.materials.append(ViscElMat(kn=2 * KN, ks=2 * KT, cn=2 * CN, cs=2 * CT, frictionAngle=PHI_W, density=RHO, label='wall'))
 
@@ -57,19 +59,28 @@ SNAPSHOT_STEPS = frozenset([])   # [output] snapshot_times as run steps
 
 
 import csv as _csv
+import json as _json
 import time as _time
 OUT = {k: open('yade_%s.csv' % k, 'w', newline='') for k in ('series', 'snapshots', 'bodies', 'contacts', 'stages')}
-W = {k: _csv.writer(f) for k, f in OUT.items()}
+W = {k: _csv.writer(f, lineterminator='\n') for k, f in OUT.items()}
 W['series'].writerow(['iter', 't', 'stage'] + ['w%d_%s' % (k, c) for k in range(NW) for c in ('x', 'y', 'fx', 'fy')]
-                     + ['n_contacts', 'e_kin_trans', 'e_kin_rot', 'e_spring_n', 'e_spring_t'])
+                     + ['n_contacts', 'e_kin_trans', 'e_kin_rot', 'e_spring_n', 'e_spring_t', 'w_gravity', 'w_walls',
+                        'd_dashpot', 'd_slip', 'd_break'])
 W['snapshots'].writerow(['snapshot', 'iter', 't', 'stage', 'label'])
 W['bodies'].writerow(['snapshot', 'id', 'x', 'y', 'r', 'vx_half', 'vy_half', 'wz_half', 'fx', 'fy', 'tz', 'mass',
                       'inertia', 'theta'])
 W['contacts'].writerow(['snapshot', 'id1', 'id2', 'nx', 'ny', 'pen', 'fnx', 'fny', 'fsx', 'fsy', 'visc_x', 'visc_y'])
 W['stages'].writerow(['stage', 'iter', 'met'])
 TOTAL_STEPS = sum(s['steps'] for s in STAGES)
-S = dict(stage=0, start=0, snap=0, done=False, h0=None, shown=0.0)
+S = dict(stage=0, start=0, snap=0, done=False, h0=None, shown=0.0, rows=0, ends=0, it=-1)
 R = lambda x: repr(float(x))
+FULL = ENERGY == 'full'
+# the energy account: cumulative terms, the previous step's contacts (shear force, normal) and wall velocities
+ACC = dict(w_walls=0.0, d_dashpot=0.0, d_slip=0.0, d_break=0.0)
+PREV = {}
+SHARES = []
+WVEL = []
+Y0 = {}
 
 
 def report_progress(done, it, met=None):
@@ -112,22 +123,104 @@ def kinetic():
     return et, er
 
 
-def series_row(it):
-    et, er = kinetic()
+def springs():
     en = es = 0.0
     nc = 0
     for i in O.interactions:
-        if not i.isReal:
+        if not i.isReal or i.geom.penetrationDepth < 0:
             continue
         nc += 1
         en += 0.5 * i.phys.kn * i.geom.penetrationDepth ** 2
         if i.phys.ks > 0:
             es += 0.5 * i.phys.shearForce.squaredNorm() / i.phys.ks
+    return nc, en, es
+
+
+def gravity_work():
+    return sum(b.state.mass * G_ACC * (Y0[b.id] - b.state.pos[1]) for b in discs())
+
+
+def contact_terms(it):
+    # what F(n) dissipated in slip and at broken contacts (booked before the row of step n, as the
+    # reference's force evaluation does), and each contact's dashpot share for the power of step n
+    cur = {}
+    del SHARES[:]
+    for i in O.interactions:
+        if not i.isReal:
+            continue
+        g, ph = i.geom, i.phys
+        if g.penetrationDepth < 0:          # the law dropped it this step
+            continue
+        key = (i.id1, i.id2)
+        n, fs = g.normal, ph.shearForce
+        b1, b2 = O.bodies[i.id1], O.bodies[i.id2]
+        c1, c2 = g.contactPoint - b1.state.pos, g.contactPoint - b2.state.pos
+        rel = (b1.state.vel + b1.state.angVel.cross(c1)) - (b2.state.vel + b2.state.angVel.cross(c2))
+        vs = rel - n * n.dot(rel)
+        old = PREV.get(key)
+        if old is None:
+            fs0 = Vector3(0, 0, 0)
+        else:
+            fs0 = old[0] - old[0].cross(old[1].cross(n))   # ScGeom::rotate (first order; no twist in 2D)
+        trial = fs0 + vs * (ph.ks * DT)
+        nf = ph.normalForce
+        visc = Vector3(0, 0, 0)
+        if trial.squaredNorm() > nf.squaredNorm() * ph.tangensOfFrictionAngle ** 2:
+            if it > 0 and ph.ks > 0:
+                ACC['d_slip'] += 0.5 * (fs0 + fs).dot(trial - fs) / ph.ks
+        else:
+            visc = vs * ph.cs
+        share = nf - n * (ph.kn * g.penetrationDepth) + visc      # the dashpot's part of the force on id2
+        mr = Vector3(0, 0, 0)
+        if ph.mR > 0:                                             # mRtype 1: -mR abs(Fn) (w1 - w2) on id1
+            mr = (b1.state.angVel - b2.state.angVel) * (-ph.mR * nf.norm())
+        SHARES.append((i.id1, i.id2, share, c1, c2, mr))
+        cur[key] = (Vector3(fs), Vector3(n), 0.5 * fs.squaredNorm() / ph.ks if ph.ks > 0 else 0.0)
+    if it > 0:
+        for key, old in PREV.items():
+            if key not in cur:
+                ACC['d_break'] += old[2]
+    PREV.clear()
+    PREV.update(cur)
+
+
+def velocity_at(bid, c):
+    # whole-step velocity of body bid at step n at lever c (walls: the mean of their half-step velocities)
+    if bid < NW:
+        k = WALLS.index(bid)
+        v = O.bodies[bid].state.vel
+        return Vector3(0.5 * (v[0] + WVEL[k][0]), 0.5 * (v[1] + WVEL[k][1]), 0.0), 0.0
+    vx, vy, w = whole(O.bodies[bid])
+    return Vector3(vx - w * c[1], vy + w * c[0], 0.0), w
+
+
+def book_step(it):
+    # the power of step n (walls at their new half-step velocity): half of it at the run's first step
+    h = 0.5 * DT if it == 0 else DT
+    for k in range(NW):
+        v, f = O.bodies[WALLS[k]].state.vel, O.forces.f(WALLS[k])
+        ACC['w_walls'] -= h * (f[0] * 0.5 * (v[0] + WVEL[k][0]) + f[1] * 0.5 * (v[1] + WVEL[k][1]))
+    if FULL:
+        for id1, id2, share, c1, c2, mr in SHARES:
+            v1, w1 = velocity_at(id1, c1)
+            v2, w2 = velocity_at(id2, c2)
+            ACC['d_dashpot'] -= h * share.dot(v2 - v1)
+            ACC['d_slip'] -= h * mr[2] * (w1 - w2)
+    for k in range(NW):
+        v = O.bodies[WALLS[k]].state.vel
+        WVEL[k] = (v[0], v[1])
+
+
+def series_row(it):
+    et, er = kinetic()
+    nc, en, es = springs()
     row = [it, R(it * DT), STAGES[S['stage']]['name']]
     for k in range(NW):
         p, f = O.bodies[WALLS[k]].state.pos, O.forces.f(WALLS[k])
         row += [R(p[0]), R(p[1]), R(f[0]), R(f[1])]
-    W['series'].writerow(row + [nc, R(et), R(er), R(en), R(es)])
+    diss = [R(ACC[k]) for k in ('d_dashpot', 'd_slip', 'd_break')] if FULL else ['nan'] * 3
+    W['series'].writerow(row + [nc, R(et), R(er), R(en), R(es), R(gravity_work()), R(ACC['w_walls'])] + diss)
+    S['rows'] += 1
 
 
 def snapshot(it, label):
@@ -191,7 +284,15 @@ def criteria(st):
 def control():
     if S['done']:
         return
-    it = O.iter
+    it = S['it'] = O.iter
+    if it == 0:
+        for b in discs():
+            Y0[b.id] = b.state.pos[1]
+        for k in range(NW):
+            v = O.bodies[WALLS[k]].state.vel
+            WVEL.append((v[0], v[1]))
+    if FULL:
+        contact_terms(it)
     if it == 0:
         series_row(0)
         snapshot(0, 'initial')
@@ -207,6 +308,7 @@ def control():
         ended = met or done >= st['steps']
     if ended:
         W['stages'].writerow([S['stage'], it, int(met)])
+        S['ends'] += 1
         report_progress(done, it, int(met))
         if st['fail'] and not met:      # on_timeout = 'fail' (criteria not met): the run ends here, the reader fails it
             S['done'] = True
@@ -224,12 +326,18 @@ def control():
     elif _time.time() - S['shown'] >= 1.0:      # at most once a second of wall time
         report_progress(done, it)
     apply_motions(st)
+    book_step(it)
 
 
 def finish():
     for f in OUT.values():
         f.close()
-    open('yade_done.txt', 'w').write('%d\n' % O.iter)
+    # what the script knows at its end; the reader checks the CSVs against it
+    # (O.iter is one more: YADE finishes the iteration in which control() paused it)
+    info = dict(iter=S['it'], t=S['it'] * DT, bodies=len(discs()), walls=NW, series_rows=S['rows'],
+                snapshots=S['snap'], stage_ends=S['ends'], finished=S['done'], energy=ENERGY)
+    with open('yade_done.txt', 'w') as f:
+        f.write(_json.dumps(info, sort_keys=True) + '\n')
 
 
 def apply_motions(st):
@@ -241,7 +349,7 @@ O.engines = [
     ForceResetter(),
     InsertionSortCollider([Bo1_Sphere_Aabb(), Bo1_Wall_Aabb()]),
     InteractionLoop([Ig2_Sphere_Sphere_ScGeom(), Ig2_Wall_Sphere_ScGeom()],
-                    [Ip2_ViscElMat_ViscElMat_ViscElPhys()], [Law2_ScGeom_ViscElPhys_Basic()]),
+                    [Ip2_ViscElMat_ViscElMat_ViscElPhys(frictAngle=MatchMaker(matches=((dmat, dmat, PHI), (dmat, wmat, PHI_W), (wmat, wmat, PHI_W))))], [Law2_ScGeom_ViscElPhys_Basic()]),
     PyRunner(command='control()', iterPeriod=1, initRun=True),   # after the forces of step n, before Newton (C11)
     NewtonIntegrator(damping=0.0),   # damping 0: the default 0.2 is not the model
 ]

@@ -1,0 +1,217 @@
+"""``compare``: run one case on several engines and judge every pair (the first engine against each other)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from reference_dem.errors import ResultError
+
+from ..progress import Batch
+from . import biaxial, diagnosis, events, series, trajectory
+from .figures import fig_chains, fig_divergence, fig_ensemble, fig_fabric, fig_overlay
+from .page import summary_lines, write_page, write_tables
+from .runs import (branch_results, compress_engine_output, declared_options, finished_runs, keep_read_snapshots,
+                   rigid_limit_quantities, run_or_reuse, same_packing)
+from .verdicts import EXIT_CODES, Verdict, overall
+from .verification import verification, verification_cases
+
+
+def _kn(case) -> float:
+    return float(case.param("normal_spring", "kn")) if case.has("normal_spring") else 0.0
+
+
+def _g(case) -> float:
+    return float(case.param("gravity", "g")) if case.has("gravity") else 0.0
+
+
+def pair_checks(case, name: str, run_a, run_b, eng: str, tol: dict, res=None):
+    """(verdicts, divergence info, trajectory) of one run of the reference (``run_a``) against ``eng``'s."""
+    ref = run_a.meta.get("engine", {}).get("name", "reference")
+    pair = f"{ref}/{eng}"
+    rigid = rigid_limit_quantities(eng)
+    decisive = rigid is None
+    r_min = float(run_a.particles.r.min())
+    tr = trajectory.trajectory(run_a, run_b)
+    budget = trajectory.budget_of(run_a, r_min, _g(case))
+    info = trajectory.classify(tr, budget, tol["divergence_onset"])
+    info["budget"] = budget.text(info["k_first"])
+    info["budget_obj"] = budget
+    out = []
+    if info["class"] == "undetermined" or not info["moves"]:
+        out.append(Verdict("divergence", name, "same-start divergence", pair, "no motion to compare",
+                           float("nan"), float("nan"), None,
+                           "no shared snapshot after the start" if info["class"] == "undetermined"
+                           else "nothing moves in the reference run: no trajectory to judge"))
+    else:
+        k = info["k_first"]
+        lim = (float(budget.rounding(k)) + budget.integrator) / r_min
+        dep = info["departure"]
+        out.append(Verdict(
+            "divergence", name, "same-start divergence", pair,
+            f"identical at all {int((tr['k'] > 0).sum())} shared snapshots after the start"
+            if info["class"] == "identical" else
+            f"first difference {info['first']:.2e} r_min at t = {info['t_first']:.4g} s (disc {info['disc']}), "
+            f"onset t = {info['onset_t']:.3g} s", info["first"], lim,
+            (info["class"] in trajectory.FAITHFUL) if decisive else None,
+            f"{info['class']}; {info['budget']}"
+            + (f"; first disc out of the rounding budget: {dep['disc']} at t = {dep['t']:.4g} s" if dep else "")
+            + ("" if decisive else "; rigid limit: another contact law, so not judged")))
+    onset = info["onset_t"] if info["onset_t"] == info["onset_t"] else float("inf")
+    out += series.wall_checks(run_a, run_b, pair, name, budget, _kn(case), onset, decisive)
+    out += series.energy_checks(run_a, run_b, pair, name, tol, onset, decisive, eng)
+    out += events.event_checks(run_a, run_b, pair, name, tol, decisive, eng, onset,
+                               case.has("tangential_spring") or case.has("rolling_resistance"))
+    if res is not None:
+        out += biaxial.same_start_checks(res[0], res[1], onset, pair, name, tol, rigid)
+    return out, info, tr
+
+
+def history_note(case, out: Path) -> str:
+    """What the history reset changes on the reference (``crossdem.history.reset_effect``, measured once per case
+    text: ``out/effect.json``), one line."""
+    import json
+    from reference_dem.case import dump_toml
+    from reference_dem.fileio import atomic_text, read_json
+    try:
+        from ..history import reset_effect
+    except ImportError:
+        return "what the history reset changes: crossdem.history is not available"
+    saved = read_json(out / "effect.json") if (out / "effect.json").exists() else None
+    if isinstance(saved, dict) and saved.get("case") == dump_toml(case.raw):
+        effect = saved["effect"]
+    else:
+        effect = reset_effect(case, out)
+        atomic_text(out / "effect.json", json.dumps({"case": dump_toml(case.raw), "effect": effect}, default=str))
+    parts = []
+    for b, d in (effect.get("branches") or {}).items():
+        parts.append(f"{b}: " + ", ".join(f"{q} {d['keep'][q]:.4g} with history, {d['reset'][q]:.4g} reset"
+                                          for q in d.get("keep", {}) if isinstance(d["keep"][q], (int, float))))
+    return "what the history reset changes on the reference (crossdem.history): " + ("; ".join(parts) or "nothing")
+
+
+def _cases(case, engines, engine_overrides):
+    from ..api import with_overrides
+    return {e: with_overrides(case, list(engine_overrides.get(e, ()))) if engine_overrides and engine_overrides.get(e)
+            else case for e in engines}
+
+
+def compare(case, engines: list[str], out: Path, overrides=(), log=print, cases_dir="cases", quiet: bool = False,
+            engine_overrides: dict | None = None) -> tuple[int, list[Verdict]]:
+    """Run (or reuse) and judge; ``cases_dir`` holds the verification cases; ``quiet``: no progress lines;
+    ``engine_overrides``: {engine: ["key=value", ...]} applied to that engine's case only (a deliberate
+    difference, for tests). Returns (exit status: 0 AGREE, 3 DIFFER, 4 NOT JUDGED; the verdicts)."""
+    from reference_dem.case import load_case
+    from reference_dem.results import load_run
+    verification_cases(cases_dir, case)        # a missing verification case: refused before anything is written
+    tol = dict(case.compare)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    external = [e for e in engines[1:] if e != "reference" and rigid_limit_quantities(e) is None]
+    ref_options = declared_options("reference", {"history": "reset"}) if external else {}
+    options = {e: (ref_options if e == "reference" else {}) for e in engines}
+    cases = _cases(case, engines, engine_overrides or {})
+    names = [b.name for b in case.branches] if case.branches else [case.name]
+    log(f"compare {case.name}: engines {', '.join(engines)}")
+    seeds = list(case.compare["seeds"])
+    seed_cases = {s: load_case(case.source, list(overrides) + [f"particles.generate.seed={s}"]) for s in seeds}
+    own = {s for s, cs in seed_cases.items() if same_packing(cs, case)}
+    batch = Batch(len(engines) * (1 + len(seeds) - len(own)) + 2 * sum(rigid_limit_quantities(e) is None for e in engines),
+                  quiet=quiet)
+    dirs = {e: run_or_reuse(cases[e], e, out / "runs" / e, log, batch, options[e]) for e in engines}
+    runs = {n: {e: load_run(dirs[e][n]) for e in engines} for n in names}
+    for n in names:
+        for e in engines:
+            compress_engine_output(dirs[e][n])
+    results = {}
+    if case.specimen is not None:
+        try:
+            results = {n: {e: branch_results(dirs[e][n]) for e in engines} for n in names}
+        except ResultError as err:
+            log(f"  no specimen quantities: {err}")
+    ref = engines[0]
+    verdicts: list[Verdict] = []
+    notes = []
+    if ref_options and case.branches:
+        notes.append(f"the reference ran with history={ref_options['history']} (its branches start without contact "
+                     f"history, as {', '.join(external)} do)")
+    elif external and case.branches:
+        notes.append("the reference ran with today's branch start (no contact history kept: what history=reset "
+                     "gives; the option is not available in this version)")
+    per_pair, div_info, div_curves, budgets = {}, {}, {}, {}
+    for n in names:
+        for e in engines[1:]:
+            res = (results[n][ref], results[n][e]) if results else None
+            rows, info, tr = pair_checks(cases[ref], n, runs[n][ref], runs[n][e], e, tol, res)
+            per_pair[(n, e)] = (rows, info, tr)
+            div_info[(n, e)] = info
+            div_curves[f"{ref}-{e} {n}"] = (tr["t"], tr["d"])
+            b = info["budget_obj"]
+            budgets[f"{ref}-{e} {n}"] = (tr["t"], b.rounding(tr["k"]) + b.integrator)
+            verdicts += rows
+        for e in engines:
+            verdicts.append(series.balance_check(runs[n][e], e, n, tol))
+    # diagnosis: a pair beyond rounding or with a failed decisive check, rerun in the other engine's conventions
+    for e in engines[1:]:
+        failed = {n: per_pair[(n, e)] for n in names if any(v.passed is False for v in per_pair[(n, e)][0])
+                  or per_pair[(n, e)][1]["class"] in ("discretisation", "mismatch")}
+        if not failed or e not in external or ref != "reference":
+            continue
+        conv, why = diagnosis.conventions_of(e)
+        if conv is None:
+            for n, (rows, info, _) in failed.items():
+                diagnosis.unexplained(rows, why)
+                info["diagnosis"] = f"unexplained ({why})"
+            continue
+        rdirs = diagnosis.rerun(cases[ref], e, out / "runs" / e, list(failed), out, conv, ref_options, log, batch)
+        for n, (rows, info, _) in failed.items():
+            again, info2, tr2 = pair_checks(cases[ref], n, load_run(rdirs[n]), runs[n][e], e, tol)
+            info2["residual"] = diagnosis.residual(tr2, info["k_first"]) / float(runs[n][ref].particles.r.min())
+            diagnosis.explain(rows, {(v.kind, v.quantity): v for v in again}, info, info2, conv,
+                              float(runs[n][ref].particles.r.min()), info["budget_obj"])
+            info["diagnosis"] = (f"rerun in {'+'.join(conv)}: residual {info2['residual']:.2e} r_min, class "
+                                 f"{info2['class']}")
+    # history: what the reset changes on the reference (crossdem.history, where available)
+    if ref_options and case.branches:
+        notes.append(history_note(case, out / "history"))
+    # ensemble
+    ens = {n: {e: [] for e in engines} for n in names}
+    if results and len(seeds) >= 2:
+        for s in seeds:
+            cs = seed_cases[s]
+            if s in own and all(finished_runs(cs, e, out / "runs" / e, options[e]) for e in engines):
+                log(f"  seed {s}: the main runs in {out / 'runs'} (the same case text)")
+                for n in names:
+                    for e in engines:
+                        ens[n][e].append(results[n][e])
+                continue
+            for e in engines:
+                d = run_or_reuse(_cases(cs, [e], engine_overrides or {})[e], e, out / "ensemble" / f"seed{s}" / e, log,
+                                 batch, options[e])
+                for n in names:
+                    ens[n][e].append(keep_read_snapshots(d[n], branch_results(d[n])))
+        for n in names:
+            for e in engines[1:]:
+                verdicts += biaxial.ensemble_checks(ens[n][ref], ens[n][e], f"{ref}/{e}", n, tol,
+                                                    rigid_limit_quantities(e))
+    # the verification suite: its own section, with the case's material parameters, not in the verdict
+    ver = verification([e for e in engines if rigid_limit_quantities(e) is None], out, log, cases_dir, batch, case)
+    figs = []
+    for n in (names if results else []):
+        for fname, fn in ((f"overlay_fig3_{n}.png", fig_overlay), (f"overlay_fig5_{n}.png", fig_fabric),
+                          (f"force_chains_{n}.png", fig_chains)):
+            fn(results[n], n, out / fname)
+            figs.append(fname)
+        if len(seeds) >= 2:
+            fig_ensemble(ens[n], n, out / f"ensemble_{n}.png")
+            figs.append(f"ensemble_{n}.png")
+    if any(len(t) for t, _ in div_curves.values()):
+        r_min = float(case.particles.r.min())
+        fig_divergence(div_curves, r_min, out / "divergence.png", budgets)
+        figs.insert(0, "divergence.png")
+    verdict, passed, n_dec = overall(verdicts)
+    lines = summary_lines(case, engines, verdict, passed, n_dec, notes, div_info)
+    write_tables(verdicts, ver, out)
+    write_page(case, engines, verdicts, figs, tol, verdict, (passed, n_dec), out, results, ver, lines)
+    log(f"verdict: {verdict} ({passed}/{n_dec} decisive checks pass); report {out / 'report.html'}")
+    if verdict == "NOT JUDGED":
+        log("  no decisive check compares two engines on this case (see the report)")
+    return EXIT_CODES[verdict], verdicts

@@ -1,0 +1,118 @@
+"""The verification suite: contact-level cases with analytic answers, on every engine with the case's contact
+law. Its own section of the report (``verification.csv``); it does not count in the case's verdict.
+
+The two-disc impact (restitution, contact duration; ``reference_dem.analytic.normal_impact``) and the disc
+on a floor (overlap m g / Kn, floor force; ``resting_overlap``) from ``cases/`` of the working directory,
+run with the case's own material parameters where they apply: Kn and its form and tension clip, the
+dashpots' beta, density, thickness, gravity. The impact's dt is 2e-6 s or a thousandth of the contact
+duration if shorter (the clipped impact's discretisation error in e is about 240 dt / t_c, first order,
+tests/test_analytic.py), its duration long enough for the contact; the floor's dt at most a twentieth of
+its critical step.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from .runs import run_or_reuse
+
+APPLIED = (("normal_spring", "kn"), ("normal_spring", "form"), ("normal_spring", "tension"), ("dashpots", "beta"))
+
+
+def _material(case) -> list[str]:
+    """The --set items that give a verification case the compared case's material parameters."""
+    if case is None:
+        return []
+    out = [f"material.density={float(case.density)!r}", f"geometry.thickness={float(case.thickness)!r}"]
+    for eff, key in APPLIED:
+        if case.has(eff) and key in case.effects[eff].params:
+            v = case.param(eff, key)
+            out.append(f"effects.{eff}.{key}=" + (f'"{v}"' if isinstance(v, str) else repr(float(v))))
+    return out
+
+
+def verification_cases(cases_dir="cases", case=None) -> tuple:
+    """(two-disc impact, disc on a floor) from ``cases_dir`` (default ``cases`` of the working directory: run
+    from the repository root), with ``case``'s material parameters where they apply. Raises CaseError naming a
+    missing file."""
+    from reference_dem.case import load_case
+    root = Path(cases_dir)
+    mat = _material(case)
+    base = load_case(root / "two_disc_impact.toml", mat)
+    m = base.mass()
+    m_star = m[0] * m[1] / (m[0] + m[1])
+    tc = math.pi * math.sqrt(m_star / base.param("normal_spring", "kn"))
+    dt = min(2e-6, tc / 1000)
+    impact = load_case(root / "two_disc_impact.toml", mat + [
+        f"time.dt={dt!r}", f"stages.impact.duration={max(0.005, 2 * tc + 2e-4)!r}", "output.series_every=1",
+        f"output.snapshot_every={max(1, int(round(1e-3 / dt)))}"])
+    floor = load_case(root / "disc_on_floor.toml", mat)
+    if case is not None and case.has("gravity"):
+        floor = load_case(root / "disc_on_floor.toml", mat + [f"effects.gravity.g={float(case.param('gravity', 'g'))!r}"])
+    w = math.sqrt(floor.param("normal_spring", "kn") / float(floor.mass()[0]))
+    if floor.dt > 0.1 / w:
+        floor = load_case(root / "disc_on_floor.toml", [*mat, f"time.dt={0.1 / w!r}"]
+                          + ([f"effects.gravity.g={float(case.param('gravity', 'g'))!r}"]
+                             if case is not None and case.has("gravity") else []))
+    return impact, floor
+
+
+def verification(engines: list[str], out: Path, log=print, cases_dir="cases", batch=None, case=None) -> list[dict]:
+    """The two-disc impact and the disc on a floor on every engine, against the analytic answers; each row
+    has ``passed`` (|rel_error| within ``verification_rtol`` of ``case``'s [compare] plus a duration's counting
+    resolution)."""
+    from reference_dem.analytic import normal_impact, resting_overlap
+    from reference_dem.case import COMPARE_DEFAULTS
+    from reference_dem.results import load_run
+    rtol = (case.compare if case is not None else COMPARE_DEFAULTS)["verification_rtol"]
+    rows = []
+    impact, floor = verification_cases(cases_dir, case)
+    params = ", ".join(s.split("=")[0] for s in _material(case)) or "the verification cases' own"
+    m = impact.mass()
+    m_star = m[0] * m[1] / (m[0] + m[1])
+    kn = impact.param("normal_spring", "kn")
+    cn = impact.param("dashpots", "beta") * kn if impact.has("dashpots") else 0.0
+    clip = impact.param("normal_spring", "tension") == "clip"
+    v0 = float(impact.particles.vx[0] - impact.particles.vx[1])
+    e_exact, tc_exact = normal_impact(m_star, kn, cn, v0, clip=clip)
+    mf = float(floor.mass()[0])
+    g = floor.param("gravity", "g")
+    ov_exact = resting_overlap(mf, g, floor.param("normal_spring", "kn"))
+    from reference_dem.errors import UnsupportedEffectError
+    from adapters import get_adapter
+    for eng in engines:
+        try:
+            get_adapter(eng).check(impact)
+            get_adapter(eng).check(floor)
+        except UnsupportedEffectError as e:
+            rows.append({"case": "both", "quantity": "refused", "engine": eng, "value": float("nan"),
+                         "exact": float("nan"), "rel_error": float("nan"), "tolerance": rtol,
+                         "note": str(e).splitlines()[0][:200]})
+            continue
+        dirs = run_or_reuse(impact, eng, out / "verification" / eng / "impact", log, batch)
+        run = load_run(dirs[impact.name])
+        p = run.particles
+        last = p[p.snapshot == p.snapshot.max()]
+        e = float(last.vx.iloc[1] - last.vx.iloc[0]) / v0
+        touching = run.series[run.series.n_contacts > 0].t.to_numpy()
+        dt = impact.dt
+        tc = float(len(touching) * dt) if len(touching) else float("nan")
+        rows.append({"case": "two-disc impact", "quantity": "restitution e", "engine": eng, "value": e,
+                     "exact": e_exact, "rel_error": (e - e_exact) / e_exact, "tolerance": rtol})
+        rows.append({"case": "two-disc impact", "quantity": "contact duration (s)", "engine": eng, "value": tc,
+                     "exact": tc_exact, "rel_error": (tc - tc_exact) / tc_exact,
+                     "tolerance": rtol + 2 * dt / tc_exact, "note": f"counted in steps of dt = {dt:g} s"})
+        dirs = run_or_reuse(floor, eng, out / "verification" / eng / "floor", log, batch)
+        run = load_run(dirs[floor.name])
+        _, cons = run.snapshot(int(run.snapshots.snapshot.iloc[-1]))
+        ov = float(cons.overlap.iloc[0]) if len(cons) else float("nan")
+        fw = float(run.series.wall_bottom_fy.iloc[-1])
+        rows.append({"case": "disc on a floor", "quantity": "overlap m g / Kn (m)", "engine": eng, "value": ov,
+                     "exact": ov_exact, "rel_error": (ov - ov_exact) / ov_exact, "tolerance": rtol})
+        rows.append({"case": "disc on a floor", "quantity": "floor force -m g (N)", "engine": eng, "value": fw,
+                     "exact": -mf * g, "rel_error": (fw + mf * g) / (mf * g), "tolerance": rtol})
+    for r in rows:
+        r["passed"] = bool(abs(r["rel_error"]) <= r["tolerance"]) if r["rel_error"] == r["rel_error"] else None
+        r["parameters"] = params
+        r.setdefault("note", "")
+    return rows

@@ -1,0 +1,302 @@
+"""crossdem compare judges any case on its own content (issue 20.1, 20.3): collision events of an oblique
+impact, DIFFER on the right quantities when one engine is given another friction, NOT JUDGED (exit 4) when
+nothing can be judged, the verification suite apart from the verdict, the error budget of the divergence
+classes, and the diagnosis in the other engine's conventions (with a stand-in rerun)."""
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from crossdem.cli import main
+from crossdem.compare import (EXIT_AGREE, EXIT_DISAGREE, EXIT_NOT_JUDGED, Budget, Verdict, classify_divergence,
+                              collision_events, compare, overall, verification_cases)
+from crossdem.compare import diagnosis
+from reference_dem.case import COMPARE_DEFAULTS, load_case
+from reference_dem.results import load_run
+from tests.helpers import require
+
+ROOT = Path(__file__).resolve().parent.parent
+OBLIQUE = """
+[case]
+name = "oblique_impact"
+description = "Two R = 10 mm discs meet at 23.6 deg from head-on, with friction"
+[geometry]
+thickness = 0.01
+[material]
+density = 2650.0
+[particles]
+list = [
+  { x = -0.010075, y = -0.004, r = 0.010, vx = 0.5 },
+  { x = 0.010075, y = 0.004, r = 0.010, vx = -0.5 },
+]
+[effects.normal_spring]
+kn = 1.0e4
+[effects.tangential_spring]
+kt = 5.0e3
+lever = "contact_point"
+[effects.dashpots]
+beta = 5.0e-4
+[effects.coulomb]
+phi_deg = 20.0
+[time]
+dt = 2.0e-5
+[output]
+series_every = 1
+snapshot_every = 50
+[[stages]]
+name = "impact"
+duration = 0.01
+"""
+RESTING = """
+[case]
+name = "resting"
+description = "One disc at rest, nothing acts on it: nothing can differ"
+[geometry]
+thickness = 0.01
+[material]
+density = 2650.0
+[particles]
+list = [{ x = 0.0, y = 0.0, r = 0.010 }]
+[effects.normal_spring]
+kn = 1.0e4
+[time]
+dt = 1.0e-4
+[output]
+series_every = 10
+snapshot_every = 50
+[[stages]]
+name = "rest"
+duration = 0.02
+"""
+
+
+def _case(tmp_path, text, name="case.toml", overrides=()):
+    path = tmp_path / name
+    path.write_text(text)
+    return load_case(path, list(overrides))
+
+
+def V(kind, passed):
+    return Verdict(kind, "b", "q", "reference/yade", "", 0.0, 1.0, passed)
+
+
+# ----------------------------------------------------------------------------- the verdict
+def test_the_verdict_is_not_judged_without_a_decisive_pair_check():
+    assert overall([]) == ("NOT JUDGED", 0, 0)
+    assert overall([V("divergence", None), V("energy", None)])[0] == "NOT JUDGED"
+    assert overall([V("energy balance", True)])[0] == "NOT JUDGED"     # one engine's own account: not a pair
+    assert overall([V("event", True), V("energy balance", True)]) == ("AGREE", 2, 2)
+    assert overall([V("event", True), V("energy balance", False)])[0] == "DIFFER"
+    assert (EXIT_AGREE, EXIT_DISAGREE, EXIT_NOT_JUDGED) == (0, 3, 4)
+
+
+def test_the_divergence_classes_come_from_the_error_budget():
+    b = Budget(2.2e-16, 0.3, 50.0, 1e-4, 0.005)       # R(k) = 6.6e-17 k m, D = 5e-7 m
+    assert b.rounding(100) == pytest.approx(6.6e-15) and b.integrator == pytest.approx(5e-7)
+    assert b.classify(0.0, 100) == "identical"
+    assert b.classify(5e-15, 100) == "rounding" and b.classify(5e-15, 10) == "discretisation"
+    assert b.classify(4e-7, 100) == "discretisation" and b.classify(6e-7, 100) == "mismatch"
+    t = np.array([0.0, 0.01, 0.02])
+    info = classify_divergence(t, np.array([0.0, 0.0, 1e-6]), 0.005, COMPARE_DEFAULTS, b)
+    assert info["class"] == "mismatch" and info["k_first"] == 200 and info["t_first"] == 0.02
+
+
+def test_quantities_of_the_shared_start_are_not_judged():
+    from crossdem.compare import judged_quantities
+    from reference_dem.quantities import COMPARED
+    assert "coordination_start" in COMPARED and "coordination_start" not in judged_quantities(None)
+    assert set(judged_quantities(None)) == {q for q in COMPARED if not q.endswith("_start")}
+
+
+# ----------------------------------------------------------------------------- collision events
+def test_an_oblique_impact_gives_one_collision_event_with_its_restitution_and_rebound(tmp_path):
+    case = _case(tmp_path, OBLIQUE)
+    assert main(["run", str(tmp_path / "case.toml"), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    events, episodes = collision_events(load_run(tmp_path / "run"))
+    assert episodes == 1 and len(events) == 1
+    e = events[0]
+    assert e["bodies"] == (0, 1) and e["speed"] == pytest.approx(1.0)
+    assert e["incidence angle (deg)"] == pytest.approx(math.degrees(math.asin(0.008 / 0.02)), abs=1e-9)
+    assert 0.2 < e["restitution e_n"] < 0.6 and 0.0 < e["tangential restitution e_t"] < 1.0
+    assert e["rebound angle (deg)"] < 0                   # friction turned the tangential velocity round
+    assert e["spin"][0][0] == pytest.approx(e["spin"][1][0])   # equal discs spin alike
+    assert case.has("coulomb")
+
+
+def test_a_head_on_impact_has_no_tangential_restitution(tmp_path):
+    src = (ROOT / "cases" / "two_disc_impact.toml").read_text()
+    _case(tmp_path, src, "impact.toml")
+    assert main(["run", str(tmp_path / "impact.toml"), "--out", str(tmp_path / "run"), "--quiet",
+                 "--set", "output.snapshot_every=10"]) == 0
+    run = load_run(tmp_path / "run")
+    (e,), _ = collision_events(run)
+    last = run.particles[run.particles.snapshot == run.particles.snapshot.max()]
+    e_last = float(last.vx.iloc[1] - last.vx.iloc[0]) / 1.0       # free flight after the contact: exact
+    assert e["restitution e_n"] == pytest.approx(e_last, rel=1e-12)
+    assert math.isnan(e["tangential restitution e_t"]) and e["rebound angle (deg)"] == 0.0
+
+
+FLOOR = """
+[case]
+name = "floor_bounce"
+description = "A spinning disc hits a frictionless floor obliquely under gravity"
+[geometry]
+thickness = 0.01
+[material]
+density = 2650.0
+[particles]
+list = [{ x = 0.0, y = 0.0102, r = 0.010, vx = 0.2, vy = -0.5, omega = 5.0 }]
+[[walls]]
+name = "bottom"
+point = [0.0, 0.0]
+normal = [0.0, 1.0]
+[effects.gravity]
+g = 9.81
+[effects.normal_spring]
+kn = 1.0e4
+[effects.tangential_spring]
+kt = 5.0e3
+lever = "contact_point"
+[effects.dashpots]
+beta = 5.0e-4
+[effects.coulomb]
+phi_deg = 30.0
+wall_phi_deg = 0.0
+[time]
+dt = 2.0e-5
+[output]
+series_every = 1
+snapshot_every = 20
+[[stages]]
+name = "bounce"
+duration = 0.01
+"""
+
+
+def test_a_disc_on_a_frictionless_floor_keeps_its_tangential_velocity_and_spin(tmp_path):
+    _case(tmp_path, FLOOR)
+    assert main(["run", str(tmp_path / "case.toml"), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    (e,), episodes = collision_events(load_run(tmp_path / "run"))
+    assert episodes == 1 and e["bodies"] == (0, "wall bottom")
+    vy = math.sqrt(0.5 ** 2 + 2 * 9.81 * 0.0002)                  # at touch-down, after 0.2 mm of fall
+    assert e["speed"] == pytest.approx(math.hypot(vy, 0.2 + 5.0 * 0.01), rel=1e-9)
+    assert e["t"] == pytest.approx((vy - 0.5) / 9.81, rel=1e-9)
+    assert e["tangential restitution e_t"] == pytest.approx(-1.0, abs=1e-12)   # no friction: v_t unchanged
+    assert e["spin"][0][0] == 5.0 and 0.2 < e["restitution e_n"] < 0.8
+
+
+# ----------------------------------------------------------------------------- NOT JUDGED
+def test_a_single_engine_is_not_judged_and_exits_4(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    _case(tmp_path, OBLIQUE)
+    out = tmp_path / "cmp"
+    assert main(["compare", str(tmp_path / "case.toml"), "--engines", "reference", "--out", str(out),
+                 "--quiet"]) == EXIT_NOT_JUDGED
+    assert "NOT JUDGED" in capsys.readouterr().out
+    assert (out / "report.md").read_text().startswith("# oblique_impact: NOT JUDGED")
+
+
+def test_a_scene_where_nothing_happens_is_not_judged(tmp_path, monkeypatch):
+    require("liggghts")
+    monkeypatch.chdir(ROOT)
+    case = _case(tmp_path, RESTING)
+    code, v = compare(case, ["reference", "liggghts"], tmp_path / "cmp", quiet=True, log=lambda *_: None)
+    assert code == EXIT_NOT_JUDGED, [x for x in v if x.passed is not None]
+    assert all(x.passed is None for x in v if x.kind != "energy balance")
+
+
+# ----------------------------------------------------------------------------- a deliberate difference
+def test_another_friction_on_one_engine_differs_on_the_collision_and_the_same_case_agrees(tmp_path, monkeypatch):
+    require("yade")
+    monkeypatch.chdir(ROOT)
+    case = _case(tmp_path, OBLIQUE)
+    out = tmp_path / "cmp"
+    code, same = compare(case, ["reference", "yade"], out, quiet=True, log=lambda *_: None)
+    assert code == EXIT_AGREE, [x for x in same if x.passed is False]
+    kinds = {x.kind for x in same if x.passed is not None}
+    assert {"divergence", "event"} <= kinds and "verification" not in {x.kind for x in same}
+    ver = pd.read_csv(out / "verification.csv")
+    assert set(ver.engine) == {"reference", "yade"} and ver.passed.all()
+    monkeypatch.setattr(diagnosis, "conventions_of", lambda eng: (None, "stand-in: none"))
+    code, other = compare(case, ["reference", "yade"], out, quiet=True, log=lambda *_: None,
+                          engine_overrides={"yade": ["effects.coulomb.phi_deg=10.0"]})
+    assert code == EXIT_DISAGREE
+    failed = {x.quantity.split(": ")[-1] for x in other if x.passed is False}
+    assert {"tangential restitution e_t", "rebound angle (deg)"} <= failed
+    assert "restitution e_n" not in failed                        # the normal law is the same
+    assert all("unexplained: implementation difference" in x.note for x in other if x.passed is False)
+    table = pd.read_csv(out / "verdicts.csv")
+    assert len(table) == len(other) and "verification" not in set(table.kind)
+    # the same difference, "explained" by a stand-in convention whose rerun is the engine's own model
+    monkeypatch.setattr(diagnosis, "conventions_of", lambda eng: (("stand_in_friction",), ""))
+
+    def rerun(case, eng, eng_out, names, out_, conv, ref_options, log, batch):
+        from crossdem.api import with_overrides
+        from crossdem.compare.runs import run_or_reuse
+        c = with_overrides(case, ["effects.coulomb.phi_deg=10.0"])
+        return {c.name: run_or_reuse(c, "reference", out_ / "diagnosis" / eng / c.name, log, batch)[c.name]}
+    monkeypatch.setattr(diagnosis, "rerun", rerun)
+    code, explained = compare(case, ["reference", "yade"], out, quiet=True, log=lambda *_: None,
+                              engine_overrides={"yade": ["effects.coulomb.phi_deg=10.0"]})
+    assert code == EXIT_AGREE
+    notes = [x.note for x in explained if x.kind == "event" and "rebound" in x.quantity]
+    assert notes and all("explained by stand_in_friction" in n for n in notes)
+
+
+# ----------------------------------------------------------------------------- the verification suite
+def test_the_verification_cases_take_the_case_material(tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    case = _case(tmp_path, OBLIQUE, overrides=["effects.normal_spring.kn=4.0e4", "material.density=1000.0",
+                                               "effects.dashpots.beta=1.0e-4"])
+    impact, floor = verification_cases(case=case)
+    for c in (impact, floor):
+        assert c.param("normal_spring", "kn") == 4.0e4 and c.density == 1000.0
+        assert c.param("dashpots", "beta") == 1.0e-4
+    assert floor.param("gravity", "g") == 9.81                  # the oblique case has no gravity: the floor's own
+    assert impact.dt <= 2e-6
+
+
+def test_the_200_disc_biaxial_agrees_or_every_difference_is_explained(tmp_path, monkeypatch):
+    """The 200-disc biaxial (radii 5/7/9 mm, generated from cases/biaxial200.toml; sides at 36 N, branches at 30
+    and 15 deg) on the reference, YADE and LIGGGHTS, 0.2 s of each compression: about 100 s. YADE's first
+    difference, rerun in YADE's conventions, is at most 1e-6 r_min."""
+    require("yade")
+    require("liggghts")
+    monkeypatch.chdir(ROOT)
+    ov = ["compare.seeds=[]", "branches.phi30.stages.compression.duration=0.2",
+          "branches.phi15.stages.compression.duration=0.2"]
+    case = load_case(ROOT / "cases" / "biaxial200.toml", ov)
+    code, v = compare(case, ["reference", "yade", "liggghts"], tmp_path / "cmp", ov, quiet=True, log=lambda *_: None)
+    bad = [x for x in v if x.passed is False]
+    assert code == EXIT_AGREE, bad
+    div = [x for x in v if x.kind == "divergence"]
+    assert len(div) == 4 and all(x.passed for x in div)
+    assert all("explained by" in x.note or x.note.split(";")[0] in ("identical", "rounding", "discretisation")
+               for x in div)
+    for x in div:
+        if "yade" in x.engines and "explained by" in x.note:
+            residual = float(re.search(r"explained by .*\(residual ([-+0-9.e]+) r_min\)", x.note).group(1))
+            assert residual <= 1e-6, x.note
+
+
+# ----------------------------------------------------------------------------- an exact touch
+def test_a_wall_reaching_a_disc_at_exactly_zero_overlap_is_explained_as_the_onset_convention(tmp_path, monkeypatch):
+    """A disc (R = 2^-7 m, dt = 2^-13 s, every number dyadic) meets the floor at exactly zero overlap on a step:
+    LIGGGHTS counts that contact (1.25 N of dashpot force), the model does not, so the runs differ from the
+    touch on; compare names the cause: LIGGGHTS' convention wall_onset_at_zero (reference_dem.conventions)."""
+    from tests.engine_cases import CONTACT, FLOOR, case_dict
+    from reference_dem.case import case_from_dict
+    require("liggghts")
+    monkeypatch.chdir(ROOT)
+    r, dt = 2.0 ** -7, 2.0 ** -13
+    d = case_dict("exact_touch", [{"x": 0.0, "y": r + 10 * dt * 0.25, "r": r, "vy": -0.25}], CONTACT,
+                  walls=[FLOOR], duration=60 * dt, dt=dt)
+    d["output"] = {"series_every": 1, "snapshot_every": 1}
+    case = case_from_dict(d)
+    code, v = compare(case, ["reference", "liggghts"], tmp_path / "cmp", quiet=True, log=lambda *_: None)
+    div = [x for x in v if x.kind == "divergence"]
+    assert div and all("wall_onset_at_zero" in x.note and "explained by" in x.note for x in div), div
+    assert code == EXIT_AGREE, [x for x in v if x.passed is False]
