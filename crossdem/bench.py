@@ -122,15 +122,22 @@ def compression_case(work: Path, case_path: Path, duration: float | None = None,
     return case_from_dict(raw, source=str(case_path))
 
 
+# the configurations of each external engine the bench times: LIGGGHTS serial and under MPI; YADE with the light
+# energy account, so that the figure is the engine's cost and not that of the full account's per-contact Python
+# loop in the generated script (adapters/yade_control.py: about 1.9 ms per step for 50 contacts)
+CONFIGURATIONS = {"liggghts": [{}, {"np": "2"}], "yade": [{"energy": "light"}]}
+BASE_OPTIONS = ("", "energy=light")     # the configuration each target is judged on
+
+
 def _external_engines(engines, only=None):
-    """(name, adapter, options, error) for each configuration of each external engine asked for: LIGGGHTS
-    serial and np = 2, every other engine once; error is the reason it cannot run here, or None."""
+    """(name, adapter, options, error) for each configuration of each external engine asked for
+    (``CONFIGURATIONS``, every other engine once); error is the reason it cannot run here, or None."""
     from adapters import ENGINES, get_adapter
     for eng in engines:
         if eng == "reference" or eng not in ENGINES or (only is not None and eng not in only):
             continue
         ad = get_adapter(eng)
-        for opts in ([{}] if eng != "liggghts" else [{}, {"np": "2"}]):
+        for opts in CONFIGURATIONS.get(eng, [{}]):
             try:
                 ad.profile(**opts).which()
             except Exception as e:               # noqa: BLE001  (an engine missing is reported, not a crash)
@@ -215,10 +222,10 @@ def whole_process_rows(work: Path, case_path: Path, engines, log=print, batch=No
         rows.append({"what": "reference, warm cache", "wall_s": min(once({}) for _ in range(3))})
     log(f"  whole process, {rows[-1]['what']}: {rows[-1]['wall_s']:.2f} s")
     for eng, ad, opts, missing in _external_engines(engines):
-        if missing is not None or opts:              # serial only
+        if missing is not None or _option(opts) not in BASE_OPTIONS:      # serial, the base configuration only
             continue
         with batch.start(f"2. whole process: {eng}", live=False):
-            best = min(ad.run_one(case, work / f"whole_{eng}", case_text=dump_toml(case.raw))["engine_run"]
+            best = min(ad.run_one(case, work / f"whole_{eng}", case_text=dump_toml(case.raw), **opts)["engine_run"]
                        ["wall_time_s"] for _ in range(2))
         rows.append({"what": f"{eng} (engine process)", "wall_s": best})
         log(f"  whole process, {eng}: {rows[-1]['wall_s']:.2f} s")
@@ -367,7 +374,8 @@ def targets(comp, whole, scale, effects, dense=None) -> list[tuple[str, str, str
     out = []
     for eng, need in (("liggghts", 20.0), ("yade", 35.0)):
         r = next((r for r in comp
-                  if r["engine"] == eng and not r.get("option") and r["us_per_step"] == r["us_per_step"]),
+                  if r["engine"] == eng and r.get("option", "") in BASE_OPTIONS
+                  and r["us_per_step"] == r["us_per_step"]),
                  None)
         if r is not None:
             ratio = r["us_per_step"] / ref
