@@ -297,8 +297,11 @@ def test_pvpython_renders_fig4_from_the_pvd(box, tmp_path):
     pvpython = require("pvpython", "python3-paraview")
     script, png = tmp_path / "fig4.py", tmp_path / "fig4.png"
     assert main(["vtk", "--pvpython-script", str(script)]) == 0
-    # Debian's build renders through X even off screen: without a display, under xvfb-run
-    xvfb = [] if os.environ.get("DISPLAY") else [require("xvfb-run", "xvfb"), "-a"]
+    # Debian's build renders through X even off screen: without a display, under xvfb-run; its search for a
+    # free display starts at a number of this process's own (-n), so that two test processes at once do not
+    # both take :99 (xvfb-run -a's default) before either has locked it
+    xvfb = ([] if os.environ.get("DISPLAY")
+            else [require("xvfb-run", "xvfb"), "-a", "-n", str(100 + os.getpid() % 800)])
     p = subprocess.run([*xvfb, pvpython, "--force-offscreen-rendering", str(script), str(box / "run.pvd"),
                         "--png", str(png), "--time", "0.01"], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout + p.stderr
