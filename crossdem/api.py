@@ -95,14 +95,16 @@ def run(case: Case, engine: str = "reference", out=None, *, options: Mapping | N
 
 
 def compare_engines(case: Case, engines=("reference", "liggghts"), out=None, *, overrides=(), cases_dir="cases",
-            quiet: bool = True):
+            quiet: bool = True, jobs: int | None = 1, scheduler: str | None = None):
     """``crossdem compare`` from Python: run ``case`` (any case; a biaxial one with branches and a [specimen] adds
     the specimen quantities) on each engine (the first is the reference of the pairs; finished runs are
     reused), judge every pair on the case's own runs (``crossdem.compare``) and write the report (report.md,
     report.html, verdicts.csv, verification.csv) to ``out`` (default ``runs/compare/<case name>``). The
     ensemble's packings ([compare] seeds) are read from the case's file (``case.source``) with ``overrides``
     (the --set items that made ``case`` from it). ``cases_dir`` holds the contact-level verification cases.
-    Returns (exit status: 0 AGREE, 3 DIFFER, 4 NOT JUDGED; the verdicts, a DataFrame)."""
+    ``jobs``: independent runs at once on this machine (default 1: one after the other in this process; None:
+    one per core); ``scheduler``: a dask.distributed scheduler's address, or 'local' (``crossdem.executor``).
+    Returns (exit status: 0 AGREE, 3 DIFFER, 4 NOT JUDGED, 1 a run failed; the verdicts, a DataFrame)."""
     import pandas as pd
     from .compare import compare as judge
     engines = list(engines)
@@ -110,5 +112,5 @@ def compare_engines(case: Case, engines=("reference", "liggghts"), out=None, *, 
         engine_ready(case, e)
     out = Path(out) if out is not None else Path("runs") / "compare" / case.name
     code, verdicts = judge(case, engines, out, list(overrides), cases_dir=cases_dir, quiet=quiet,
-                           log=lambda *_: None)
+                           log=lambda *_: None, jobs=jobs, scheduler=scheduler)
     return code, pd.DataFrame([v.__dict__ for v in verdicts])

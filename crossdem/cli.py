@@ -4,9 +4,11 @@
     crossdem check CASE [--set key=value ...] [--engine E] [--show-step [STAGE]] [--force]
     crossdem engines [--json]
     crossdem bench [--out DIR] [--quiet]
-    crossdem sweep CASE --out DIR [--axes dt,rate,count,form,precision] [--engines reference,yade]
-    crossdem stability --out DIR [--engines reference,yade,liggghts] [--cases PATTERN,...] [--quiet]
-    crossdem stiffness CASE --out DIR [--factors 1,10,100] [--seeds 1,2,3,4]
+    crossdem sweep CASE --out DIR [--axes dt,rate,count,form,precision] [--engines reference,yade] [--jobs N]
+                   [--scheduler ADDRESS|local]
+    crossdem stability --out DIR [--engines reference,yade,liggghts] [--cases PATTERN,...] [--quiet] [--jobs N]
+                       [--scheduler ADDRESS|local]
+    crossdem stiffness CASE --out DIR [--factors 1,10,100] [--seeds 1,2,3,4] [--jobs N] [--scheduler ADDRESS|local]
     crossdem vtk RUN_DIR [...] [--pvpython-script FILE] [--incomplete]
     crossdem reports [--out reports] [--work runs/reports] [--only compare,sweep,stability,bench] [--quiet]
 
@@ -81,6 +83,12 @@ def _parser() -> argparse.ArgumentParser:
     cp.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     cp.add_argument("--seeds", default=None, help="ensemble seeds, e.g. 1,2,3,4 (default: the case's [compare] seeds)")
     cp.add_argument("--quiet", action="store_true", help="no progress lines (none either when stderr is not a terminal)")
+    cp.add_argument("--jobs", type=int, default=None, metavar="N",
+                    help="independent runs at once on this machine (default: the number of cores; 1: one after "
+                         "the other in this process, as before)")
+    cp.add_argument("--scheduler", default=None, metavar="ADDRESS|local",
+                    help="send the runs to a running dask.distributed scheduler (tcp://host:port), or 'local': "
+                         "start a LocalCluster of --jobs workers")
     b = sub.add_parser("bench", help="time per step of the reference engine (writes a report)")
     b.add_argument("--out", default="runs/bench", help="report directory (default: runs/bench; the report of record: crossdem reports)")
     b.add_argument("--steps", type=int, default=20000, help="timed steps per configuration")
@@ -95,13 +103,19 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--quiet", action="store_true", help="no progress lines (none either when stderr is not a terminal)")
     st = sub.add_parser("stability", help="run the hard cases (cases/hard) on every engine: stable / refused / failed",
                         description="Run every hard case on every engine and write stability.csv, .md, .json, .png "
-                                    "to --out. Exit 1 only if the reference fails a criterion.")
+                                    "to --out. Exit 1 only if the reference fails a criterion, a check breaks or a "
+                                    "run was lost (its worker died or refused it); 2: bad input.")
     st.add_argument("--out", required=True, help="report directory")
     st.add_argument("--suite", default="cases/hard", help="directory of the hard cases (default: cases/hard)")
     st.add_argument("--engines", default=None, help="comma-separated (default: every engine of adapters.ENGINES)")
     st.add_argument("--cases", default=None, help="comma-separated parts of case file names (default: all)")
     st.add_argument("--quiet", action="store_true", help="no progress lines")
-    st.add_argument("--jobs", type=int, default=1, help="external engines' cells run on this many threads")
+    st.add_argument("--jobs", type=int, default=None, metavar="N",
+                    help="the cells' runs at once on this machine (default: the number of cores; 1: one after the "
+                         "other in this process, as before); a cell's time is its own runs'")
+    st.add_argument("--scheduler", default=None, metavar="ADDRESS|local",
+                    help="send the runs to a running dask.distributed scheduler (tcp://host:port), or 'local': "
+                         "start a LocalCluster of --jobs workers")
     st.add_argument("--quick", action="store_true",
                     help="external engines: fixed-duration stages capped at 1e5 steps (said in the table)")
     sf = sub.add_parser("stiffness", help="reference runs at Kn x 1, 10, 100 against pymunk's rigid limit",
@@ -114,6 +128,12 @@ def _parser() -> argparse.ArgumentParser:
     sf.add_argument("--seeds", default=None, help="packing seeds (default: the case's [compare] seeds)")
     sf.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     sf.add_argument("--force", action="store_true", help="allow factors above 100")
+    sf.add_argument("--jobs", type=int, default=None, metavar="N",
+                    help="independent runs at once on this machine (default: the number of cores; 1: one after "
+                         "the other in this process, as before)")
+    sf.add_argument("--scheduler", default=None, metavar="ADDRESS|local",
+                    help="send the runs to a running dask.distributed scheduler (tcp://host:port), or 'local': "
+                         "start a LocalCluster of --jobs workers")
     from .sweep import add_parser as _add_sweep_parser
     _add_sweep_parser(sub)
     from .records import add_parser as add_reports_parser
@@ -361,6 +381,7 @@ def _engines_text(caps) -> str:
 
 
 def cmd_compare(args) -> int:
+    import os
     from adapters import ENGINES, get_adapter
     from reference_dem.case import load_case
     from .compare import compare, verification_cases
@@ -380,8 +401,15 @@ def cmd_compare(args) -> int:
         _error(f"{e} (engines known: {', '.join(sorted(ENGINES))})")
         return EXIT_BAD_INPUT
     out = Path(args.out) if args.out else Path("runs") / "compare" / case.name
+    if args.jobs is not None and args.jobs < 1:
+        _error(f"--jobs {args.jobs}: a whole number of runs at once >= 1")
+        return EXIT_BAD_INPUT
     try:
-        code, _ = compare(case, engines, out, overrides, quiet=args.quiet)
+        code, _ = compare(case, engines, out, overrides, quiet=args.quiet, jobs=args.jobs or os.cpu_count() or 1,
+                          scheduler=args.scheduler)
+    except CaseError as e:                          # a bad --scheduler address: before anything is written
+        _error(str(e))
+        return EXIT_BAD_INPUT
     except CrossdemError as e:
         _error(str(e))
         return EXIT_FAILED
@@ -402,6 +430,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_stability(args) -> int:
+    import os
     from adapters import ENGINES
     from .stability import exit_status, run_suite, suite_cases
     engines = [e for e in (args.engines or ",".join(ENGINES)).split(",") if e]
@@ -415,14 +444,22 @@ def cmd_stability(args) -> int:
         _error(f"unknown engine(s) {', '.join(unknown)}: one of {', '.join(ENGINES)}" if unknown
                else f"no hard case in '{args.suite}' matches '{args.cases}'")
         return EXIT_BAD_INPUT
-    verdicts = run_suite(Path(args.out), cases, engines, quiet=args.quiet, jobs=max(args.jobs, 1),
-                         max_stage_steps=100_000 if args.quick else None)
+    if args.jobs is not None and args.jobs < 1:
+        _error(f"--jobs {args.jobs}: a whole number of runs at once >= 1")
+        return EXIT_BAD_INPUT
+    try:
+        verdicts = run_suite(Path(args.out), cases, engines, quiet=args.quiet, jobs=args.jobs or os.cpu_count() or 1,
+                             max_stage_steps=100_000 if args.quick else None, scheduler=args.scheduler)
+    except CaseError as e:                          # a bad --scheduler address: before anything is run
+        _error(str(e))
+        return EXIT_BAD_INPUT
     print((Path(args.out) / "stability.md").read_text().split("## Details")[0].rstrip())
     print(f"results in {args.out}")
     return exit_status(verdicts)
 
 
 def cmd_stiffness(args) -> int:
+    import os
     from .stiffness import stiffness_study
     try:
         factors = [float(x) for x in args.factors.split(",") if x.strip()]
@@ -430,8 +467,12 @@ def cmd_stiffness(args) -> int:
     except ValueError:
         _error(f"--factors '{args.factors}' / --seeds '{args.seeds}': comma-separated numbers")
         return EXIT_BAD_INPUT
+    if args.jobs is not None and args.jobs < 1:
+        _error(f"--jobs {args.jobs}: a whole number of runs at once >= 1")
+        return EXIT_BAD_INPUT
     try:
-        stiffness_study(args.case, Path(args.out), factors, seeds, args.overrides, force=args.force)
+        df = stiffness_study(args.case, Path(args.out), factors, seeds, args.overrides, force=args.force,
+                             jobs=args.jobs or os.cpu_count() or 1, scheduler=args.scheduler)
     except (CaseError, UnsupportedEffectError, EngineMissingError) as e:
         _error(str(e))
         return EXIT_BAD_INPUT
@@ -439,7 +480,9 @@ def cmd_stiffness(args) -> int:
         _error(str(e))
         return EXIT_FAILED
     print((Path(args.out) / "stiffness.md").read_text())
-    return EXIT_OK
+    for why in df.attrs.get("failed", {}).values():
+        _error(f"run failed: {why}")
+    return EXIT_FAILED if df.attrs.get("failed") else EXIT_OK
 
 
 def cmd_sweep(args) -> int:

@@ -25,6 +25,9 @@ quantities are compared as means over the seeds (``--seeds``, default the case's
 Writes ``stiffness.csv`` (one row per run: engine, factor, seed, branch, quantities),
 ``stiffness.md`` (mean +- s.d. over the seeds), ``stiffness.png`` (quantities against Kn, pymunk as
 the asymptote) and ``runs/`` (every run in the common result format; finished runs are reused).
+The runs go through ``crossdem.executor`` (``--jobs N``, ``--scheduler``) in two batches: the reference's
+at every factor and seed, then pymunk's branches from the states they prepared. A run that fails is named
+in stiffness.md and the study goes on without its rows (exit status 1).
 """
 from __future__ import annotations
 
@@ -77,34 +80,29 @@ def servo_gains(case) -> dict:
     return {"G_cn": g * cn, "G_kn_dt": g * kn * case.dt}
 
 
-def _pymunk_from_state(base_case, state_dir: Path, out: Path, log) -> dict:
-    """pymunk's branches from the state a reference run prepared (with the base case's parameters and dt)."""
-    from adapters import run_into
-    from adapters.rigid import PymunkAdapter
-    from reference_dem.case import branch_case, dump_toml, read_state
-    from .compare import same_run
-    ad = PymunkAdapter()
-    version = ad.profile().version()
+def pymunk_requests(base_case, state_dir: Path, out: Path, key: str) -> list:
+    """pymunk's branches (``compare.Request``) from the state a reference run prepared (with the base case's
+    parameters and dt), one run directory ``out/<branch>`` each."""
+    from reference_dem.case import branch_case, read_state
+    from .compare import Request
     state_path = (state_dir / "initial_state.json").resolve()
     state = read_state(state_path)
-    dirs = {}
-    for b in base_case.branches:
-        bc = branch_case(base_case, b, state, state_path=state_path)
-        d = out / b.name
-        if not same_run(d / "meta.json", bc, "pymunk", version):
-            log(f"  pymunk: {bc.name} from {state_path} into {d}")
-            run_into(ad, bc, d, command=["crossdem", "stiffness"], case_text=dump_toml(bc.raw))
-        dirs[b.name] = d
-    return dirs
+    return [Request(f"{key}/{b.name}", branch_case(base_case, b, state, state_path=state_path), "pymunk",
+                    out / b.name, command=("crossdem", "stiffness")) for b in base_case.branches]
 
 
 def stiffness_study(case_path, out: Path, factors=(1.0, 10.0, 100.0), seeds=None, overrides=(), force=False,
-                    log=print) -> "object":
-    """Run the study; returns the DataFrame of stiffness.csv."""
+                    log=print, jobs: int | None = 1, scheduler: str | None = None) -> "object":
+    """Run the study; returns the DataFrame of stiffness.csv. The runs go through ``crossdem.executor`` as two
+    batches: the reference's (every factor and seed), then pymunk's branches from their states; ``jobs``: runs
+    at once here (1: one after the other, in this process), ``scheduler``: a dask.distributed scheduler's
+    address or 'local'. A run that failed is named in stiffness.md and in ``df.attrs['failed']`` ({task key:
+    what went wrong, one line that starts with the key}); the rows of the others are written."""
     import pandas as pd
     from reference_dem.case import load_case
     from reference_dem.errors import CaseError
-    from .compare import branch_results, run_or_reuse
+    from .compare import Request, branch_results, submit
+    from .executor import make_executor
     case = load_case(case_path, list(overrides))
     if not case.branches or case.specimen is None:
         raise CaseError("case", case.name, "a specimen case with branches (e.g. cases/biaxial46.toml)")
@@ -126,36 +124,64 @@ def stiffness_study(case_path, out: Path, factors=(1.0, 10.0, 100.0), seeds=None
     est = sum(sim_t / stiff_case(case_path, list(overrides), f).dt for f in factors) * len(seeds)
     log(f"stiffness study of {case.name}: factors {', '.join(f'{f:g}' for f in factors)}, seeds "
         f"{', '.join(str(s) for s in seeds)}; about {est:.3g} reference steps (~{est * STEP_COST_US * 1e-6:.0f} s)")
-    rows = []
     fmax = max(factors)
+    tags = {seed: f"seed{seed}" if seed is not None else "case" for seed in seeds}
+    bases, refs = {}, {}
     for seed in seeds:
         ov = list(overrides) + ([f"particles.generate.seed={seed}"] if seed is not None else [])
-        tag = f"seed{seed}" if seed is not None else "case"
-        base = load_case(case_path, ov)
+        bases[seed] = load_case(case_path, ov)
         for f in factors:
-            cf = stiff_case(case_path, ov, f)
-            d = out / "runs" / tag / f"kn_x{f:g}"
             # pymunk's branches start without contact history: the reference's start the same way
-            dirs = run_or_reuse(cf, "reference", d, log, options={"history": "reset"})
+            refs[(seed, f)] = Request(f"stiffness/{tags[seed]}/kn_x{f:g}", stiff_case(case_path, ov, f), "reference",
+                                      out / "runs" / tags[seed] / f"kn_x{f:g}", {"history": "reset"})
+    with make_executor(jobs, scheduler) as executor:
+        status = submit(list(refs.values()), executor, log)
+        rigid = {}
+        for seed in seeds:
+            for f_state in sorted({fmax, 1.0}):
+                if not status[refs[(seed, f_state)].key]:    # pymunk from a state that was prepared
+                    where = out / "runs" / tags[seed]
+                    rigid[(seed, f_state)] = pymunk_requests(bases[seed], where / f"kn_x{f_state:g}",
+                                                             where / f"pymunk_from_x{f_state:g}",
+                                                             f"stiffness/{tags[seed]}/pymunk_from_x{f_state:g}")
+        status.update(submit([r for rq in rigid.values() for r in rq], executor, log, options_file=False))
+    failed = {k: err for k, err in status.items() if err}
+    for seed in seeds:
+        for f_state in sorted({fmax, 1.0}):
+            if (seed, f_state) not in rigid:
+                key = f"stiffness/{tags[seed]}/pymunk_from_x{f_state:g}"
+                failed[key] = (f"{key}: pymunk: not run, the reference run it starts from failed "
+                               f"({refs[(seed, f_state)].key})")
+    rows = []
+    for seed in seeds:
+        for f in factors:
+            r = refs[(seed, f)]
+            if status[r.key]:
+                continue
+            cf, d = r.case, Path(r.out)
             gains = servo_gains(cf)
             prep = json.loads((d / "prepare" / "meta.json").read_text())
             converged = all(s["reason"] != "duration" for s in prep["stages"])
             for b in case.branches:
-                q = branch_results(dirs[b.name])["q"]
+                q = branch_results(d / b.name)["q"]
                 rows.append({"engine": "reference", "start": f"x{f:g}", "factor": f, "kn": cf.param("normal_spring", "kn"),
                              "dt": cf.dt, "seed": seed, "branch": b.name, "prepared": converged, **gains, **q})
         for f_state in sorted({fmax, 1.0}):
-            dirs = _pymunk_from_state(base, out / "runs" / tag / f"kn_x{f_state:g}",
-                                      out / "runs" / tag / f"pymunk_from_x{f_state:g}", log)
-            for b in case.branches:
-                q = branch_results(dirs[b.name])["q"]
+            for r in rigid.get((seed, f_state), []):
+                if status[r.key]:
+                    continue
+                q = branch_results(Path(r.out))["q"]
                 rows.append({"engine": "pymunk", "start": f"x{f_state:g}", "factor": math.inf, "kn": math.inf,
-                             "dt": base.dt, "seed": seed, "branch": b.name, "prepared": True, **q})
+                             "dt": bases[seed].dt, "seed": seed, "branch": r.out.name, "prepared": True, **q})
     df = pd.DataFrame(rows)
+    df.attrs["failed"] = failed
     atomic_text(out / "stiffness.csv", df.to_csv(index=False))
-    write_table(df, case, out)
-    plot(df, case, out / "stiffness.png")
+    write_table(df, case, out, failed)
+    if len(df):
+        plot(df, case, out / "stiffness.png")
     log(f"stiffness study written to {out}")
+    for err in failed.values():
+        log(f"  run failed: {err}")
     return df
 
 
@@ -165,7 +191,16 @@ def summary(df):
     return g[QUANTITIES].mean(), g[QUANTITIES].std(ddof=1), g[QUANTITIES].count()
 
 
-def write_table(df, case, out: Path):
+def write_table(df, case, out: Path, failed: dict | None = None):
+    """stiffness.md: the means and s.d. over the seeds; ``failed``: {task key: what went wrong}, named at its end."""
+    if failed:
+        tail = ["", "Runs that failed (their rows are missing): " + "; ".join(failed.values())]
+    else:
+        tail = []
+    if not len(df):
+        atomic_text(out / "stiffness.md", "\n".join([f"# {case.name}: stiffness study", "", "No run completed."]
+                                                     + tail) + "\n")
+        return
     mean, sd, cnt = summary(df)
     lines = [f"# {case.name}: stiffness study (reference at Kn x f, pymunk = the rigid limit)", "",
              "Means +- standard deviation over the packing seeds (n per row). Reference: Kn, Kt x f, Cn, Ct held, "
@@ -192,7 +227,7 @@ def write_table(df, case, out: Path):
     lines += ["", "Explicit-servo loop gains per wall contact (reference): "
               + "; ".join(f"x{f:g}: G Cn = {r.G_cn:.2g}, G Kn dt = {r.G_kn_dt:.2g}, dt = {r['dt']:.3g} s"
                           for f, r in gains.iterrows())]
-    atomic_text(out / "stiffness.md", "\n".join(lines) + "\n")
+    atomic_text(out / "stiffness.md", "\n".join(lines + tail) + "\n")
 
 
 def plot(df, case, path: Path):

@@ -233,12 +233,12 @@ def test_another_friction_on_one_engine_differs_on_the_collision_and_the_same_ca
     # the same difference, "explained" by a stand-in convention whose rerun is the engine's own model
     monkeypatch.setattr(diagnosis, "conventions_of", lambda eng: (("stand_in_friction",), ""))
 
-    def rerun(case, eng, eng_out, names, out_, conv, ref_options, log, batch):
+    def rerun_requests(case, eng, eng_out, names, out_, conv, ref_options):
         from crossdem.api import with_overrides
-        from crossdem.compare.runs import run_or_reuse
+        from crossdem.compare import Request
         c = with_overrides(case, ["effects.coulomb.phi_deg=10.0"])
-        return {c.name: run_or_reuse(c, "reference", out_ / "diagnosis" / eng / c.name, log, batch)[c.name]}
-    monkeypatch.setattr(diagnosis, "rerun", rerun)
+        return {c.name: Request(f"stand-in/{eng}", c, "reference", out_ / "diagnosis" / eng / c.name)}
+    monkeypatch.setattr(diagnosis, "rerun_requests", rerun_requests)
     code, explained = compare(case, ["reference", "yade"], out, quiet=True, log=lambda *_: None,
                               engine_overrides={"yade": ["effects.coulomb.phi_deg=10.0"]})
     assert code == EXIT_AGREE

@@ -2,7 +2,8 @@
 
 Template (pure text, no subprocess): a case becomes one deterministic input deck ``in.deck``, a
 data file ``discs.data`` and one STL mesh per wall (in strips). Profile: ``liggghts -echo screen
--in in.deck`` serially or under ``mpirun -np N`` (``--engine-opt np=N``), unbuffered. Mapping (the
+-in in.deck`` serially or under ``mpirun -np N`` (``--engine-opt np=N``; across machines also
+``--engine-opt hostfile=FILE``: ``mpirun --hostfile FILE``), unbuffered. Mapping (the
 same table is in ARCHITECTURE.md; facts from ../shared/docs/notes/engines-yade-liggghts.md and
 the LIGGGHTS-PUBLIC sources):
 
@@ -70,11 +71,13 @@ __all__ = ["HUGE_TARGET", "STRIP_DIAMETERS", "LiggghtsAdapter", "LiggghtsProfile
 class LiggghtsProfile(Profile):
     """``liggghts`` serially, or under ``mpirun -np N``; output unbuffered (an MPI abort swallows buffered text)."""
 
-    def __init__(self, np_ranks: int = 1, timeout_s: float = 3600.0):
+    def __init__(self, np_ranks: int = 1, timeout_s: float = 3600.0, hostfile: str | None = None):
         prefix, env = [], {}
-        self.np = np_ranks
-        if np_ranks > 1:
+        self.np, self.hostfile = np_ranks, hostfile
+        if np_ranks > 1 or hostfile:
             prefix = ["mpirun", "-np", str(np_ranks)]
+            if hostfile:                    # the ranks spread over the machines it names (slots each)
+                prefix[1:1] = ["--hostfile", hostfile]
             if hasattr(os, "geteuid") and os.geteuid() == 0:
                 prefix.insert(1, "--allow-run-as-root")
             if np_ranks > (os.cpu_count() or 1):
@@ -88,8 +91,9 @@ class LiggghtsProfile(Profile):
 
     def which(self) -> str:
         path = super().which()
-        if self.np > 1 and shutil.which("mpirun") is None:
-            raise EngineMissingError("executable 'mpirun' not found on PATH (needed for np > 1): install it with "
+        if (self.np > 1 or self.hostfile) and shutil.which("mpirun") is None:
+            raise EngineMissingError("executable 'mpirun' not found on PATH (needed for np > 1 and hostfile): "
+                                     "install it with "
                                      "`apt-get install openmpi-bin`")
         return path
 
@@ -107,7 +111,9 @@ class LiggghtsAdapter(ExternalAdapter):
         "walls.servo.target_scale": "LIGGGHTS' servo gain is relative to its target (v = vel_max kp (F_t - |F|)/F_t), "
                                     "so a target that changes during the run cannot keep the gain G of C11"}
     wall_geometry = "axis-aligned lines (STL mesh strips spanning the box), moving along their normal only"
-    engine_options = {**ExternalAdapter.engine_options, "np": "MPI ranks: mpirun -np N (default 1: serial)"}
+    engine_options = {**ExternalAdapter.engine_options, "np": "MPI ranks: mpirun -np N (default 1: serial)",
+                      "hostfile": "an MPI hostfile (lines 'HOST slots=K'): mpirun --hostfile FILE -np N spreads the "
+                                  "ranks over those machines (each needs liggghts at the same path)"}
     mpi = ("np", "mpirun")
 
     def _branch_cases(self, case):
@@ -190,14 +196,19 @@ class LiggghtsAdapter(ExternalAdapter):
                                 f"LIGGGHTS needs wall speeds below skin/(2 dt) = {vlim:g} m/s (raise neighbours.skin)"))
         return out
 
-    def profile(self, np: int | str = 1, timeout_s: float = 3600.0, **_) -> Profile:
+    def profile(self, np: int | str = 1, timeout_s: float = 3600.0, hostfile: str | None = None, **_) -> Profile:
         try:
             n = int(np)
         except (TypeError, ValueError):
             raise CaseError("--engine-opt np", np, "a whole number of MPI ranks >= 1") from None
         if n < 1 or float(np) != n:
             raise CaseError("--engine-opt np", np, "a whole number of MPI ranks >= 1")
-        return LiggghtsProfile(n, timeout_s=float(timeout_s))
+        if hostfile is not None:        # absolute: the engine runs in its own directory
+            path = Path(str(hostfile)).expanduser()
+            if not path.is_file():
+                raise CaseError("--engine-opt hostfile", hostfile, "an existing MPI hostfile (lines 'HOST slots=K')")
+            hostfile = str(path.resolve())
+        return LiggghtsProfile(n, timeout_s=float(timeout_s), hostfile=hostfile)
 
     # -------------------------------------------------------------- template
     def write_input(self, case, engine_dir: Path, **_) -> list[str]:

@@ -44,15 +44,13 @@ def rerun_cases(case, eng_out: Path, names) -> dict:
     return {b.name: branch_case(case, b, state, state_path=state_path) for b in case.branches if b.name in names}
 
 
-def rerun(case, eng: str, eng_out: Path, names, out: Path, conv: tuple, ref_options: dict, log, batch) -> dict:
-    """{run name: run directory} of the reference rerun in ``conv``."""
-    from .runs import run_or_reuse
-    dirs = {}
+def rerun_requests(case, eng: str, eng_out: Path, names, out: Path, conv: tuple, ref_options: dict) -> dict:
+    """{run name: ``runs.Request``} of the reference rerun in ``conv`` of the runs ``names`` of ``eng`` (into
+    ``out/diagnosis/<engine>/<name>``), to be run as a batch (``runs.submit``); each is one run directory."""
+    from .runs import Request
     opts = {**ref_options, "conventions": ",".join(conv)}
-    for name, c in rerun_cases(case, eng_out, names).items():
-        d = out / "diagnosis" / eng / name
-        dirs[name] = run_or_reuse(c, "reference", d, log, batch, opts)[c.name]
-    return dirs
+    return {name: Request(f"compare/diagnosis/{eng}/{name}", c, "reference", out / "diagnosis" / eng / name, opts)
+            for name, c in rerun_cases(case, eng_out, names).items()}
 
 
 def explain(rows, again: dict, info: dict, info_again: dict, conv: tuple, r_min: float, budget) -> None:

@@ -9,10 +9,10 @@ from ..progress import Batch
 from . import biaxial, diagnosis, events, series, trajectory
 from .figures import fig_chains, fig_divergence, fig_ensemble, fig_fabric, fig_overlay
 from .page import summary_lines, write_page, write_tables
-from .runs import (branch_results, compress_engine_output, declared_options, finished_runs, keep_read_snapshots,
-                   rigid_limit_quantities, run_or_reuse, same_packing)
-from .verdicts import EXIT_CODES, Verdict, overall
-from .verification import verification, verification_cases
+from .runs import (Request, branch_results, compress_engine_output, declared_options, keep_read_snapshots,
+                   rigid_limit_quantities, same_packing, submit)
+from .verdicts import EXIT_CODES, EXIT_FAILED, Verdict, overall
+from .verification import verification, verification_cases, verification_requests
 
 
 def _kn(case) -> float:
@@ -94,21 +94,37 @@ def _cases(case, engines, engine_overrides):
             else case for e in engines}
 
 
+def lost_rows(pair: str, names, errors: list[str]) -> list[Verdict]:
+    """The rows of a pair that lost a run: not judged, naming what failed."""
+    return [Verdict("run", n, "run failed", pair, "", float("nan"), float("nan"), None,
+                    "not judged: " + "; ".join(errors)) for n in names]
+
+
 def compare(case, engines: list[str], out: Path, overrides=(), log=print, cases_dir="cases", quiet: bool = False,
-            engine_overrides: dict | None = None) -> tuple[int, list[Verdict]]:
+            engine_overrides: dict | None = None, jobs: int | None = 1, scheduler: str | None = None
+            ) -> tuple[int, list[Verdict]]:
     """Run (or reuse) and judge; ``cases_dir`` holds the verification cases; ``quiet``: no progress lines;
     ``engine_overrides``: {engine: ["key=value", ...]} applied to that engine's case only (a deliberate
-    difference, for tests). Returns (exit status: 0 AGREE, 3 DIFFER, 4 NOT JUDGED; the verdicts)."""
-    from reference_dem.case import load_case
-    from reference_dem.results import load_run
+    difference, for tests). The runs go through ``crossdem.executor`` as batches of independent runs: the
+    main runs, the ensemble's and the verification suite's, then the diagnosis reruns; ``jobs``: runs at once
+    on this machine (1: one after the other, in this process; None: one per core), ``scheduler``: a
+    dask.distributed scheduler's address, or 'local'. Returns (exit status: 0 AGREE, 3 DIFFER, 4 NOT JUDGED,
+    1 a run failed (the report says which, and what could be judged); the verdicts)."""
+    from ..executor import make_executor
     verification_cases(cases_dir, case)        # a missing verification case: refused before anything is written
+    with make_executor(jobs, scheduler) as executor:
+        return _compare(case, engines, Path(out), overrides, log, cases_dir, quiet, engine_overrides or {}, executor)
+
+
+def _compare(case, engines, out: Path, overrides, log, cases_dir, quiet, engine_overrides, executor):
+    from reference_dem.case import dump_toml, load_case
+    from reference_dem.results import load_run
     tol = dict(case.compare)
-    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     external = [e for e in engines[1:] if e != "reference" and rigid_limit_quantities(e) is None]
     ref_options = declared_options("reference", {"history": "reset"}) if external else {}
     options = {e: (ref_options if e == "reference" else {}) for e in engines}
-    cases = _cases(case, engines, engine_overrides or {})
+    cases = _cases(case, engines, engine_overrides)
     names = [b.name for b in case.branches] if case.branches else [case.name]
     log(f"compare {case.name}: engines {', '.join(engines)}")
     seeds = list(case.compare["seeds"])
@@ -116,15 +132,28 @@ def compare(case, engines: list[str], out: Path, overrides=(), log=print, cases_
     own = {s for s, cs in seed_cases.items() if same_packing(cs, case)}
     batch = Batch(len(engines) * (1 + len(seeds) - len(own)) + 2 * sum(rigid_limit_quantities(e) is None for e in engines),
                   quiet=quiet)
-    dirs = {e: run_or_reuse(cases[e], e, out / "runs" / e, log, batch, options[e]) for e in engines}
-    runs = {n: {e: load_run(dirs[e][n]) for e in engines} for n in names}
+    # the first batch: every run that depends on no other's result
+    main = {e: Request(f"compare/runs/{e}", cases[e], e, out / "runs" / e, options[e]) for e in engines}
+    ensemble = case.specimen is not None and len(seeds) >= 2
+    # a seed whose case text is every engine's main case is the main runs' own packing: taken from them
+    from_main = {s for s in own if all(dump_toml(seed_cases[s].raw) == dump_toml(cases[e].raw) for e in engines)}
+    members = {(s, e): Request(f"compare/seed{s}/{e}", _cases(seed_cases[s], [e], engine_overrides)[e], e,
+                               out / "ensemble" / f"seed{s}" / e, options[e])
+               for s in (seeds if ensemble else []) if s not in from_main for e in engines}
+    checked = [e for e in engines if rigid_limit_quantities(e) is None]
+    ver_requests = verification_requests(checked, out, cases_dir, case)
+    status = submit(list(main.values()) + list(members.values()) + ver_requests, executor, log, batch)
+    lost = {k: err for k, err in status.items() if err}
+    live = [e for e in engines if not status[main[e].key]]
+    dirs = {e: main[e].dirs() for e in engines}
+    runs = {n: {e: load_run(dirs[e][n]) for e in live} for n in names}
     for n in names:
-        for e in engines:
+        for e in live:
             compress_engine_output(dirs[e][n])
     results = {}
     if case.specimen is not None:
         try:
-            results = {n: {e: branch_results(dirs[e][n]) for e in engines} for n in names}
+            results = {n: {e: branch_results(dirs[e][n]) for e in live} for n in names}
         except ResultError as err:
             log(f"  no specimen quantities: {err}")
     ref = engines[0]
@@ -137,8 +166,12 @@ def compare(case, engines: list[str], out: Path, overrides=(), log=print, cases_
         notes.append("the reference ran with today's branch start (no contact history kept: what history=reset "
                      "gives; the option is not available in this version)")
     per_pair, div_info, div_curves, budgets = {}, {}, {}, {}
+    judged = [e for e in engines[1:] if ref in live and e in live]
     for n in names:
         for e in engines[1:]:
+            if e not in judged:
+                verdicts += lost_rows(f"{ref}/{e}", [n], [lost[main[x].key] for x in (ref, e) if x not in live])
+                continue
             res = (results[n][ref], results[n][e]) if results else None
             rows, info, tr = pair_checks(cases[ref], n, runs[n][ref], runs[n][e], e, tol, res)
             per_pair[(n, e)] = (rows, info, tr)
@@ -147,10 +180,12 @@ def compare(case, engines: list[str], out: Path, overrides=(), log=print, cases_
             b = info["budget_obj"]
             budgets[f"{ref}-{e} {n}"] = (tr["t"], b.rounding(tr["k"]) + b.integrator)
             verdicts += rows
-        for e in engines:
+        for e in live:
             verdicts.append(series.balance_check(runs[n][e], e, n, tol))
     # diagnosis: a pair beyond rounding or with a failed decisive check, rerun in the other engine's conventions
-    for e in engines[1:]:
+    # (the second batch: the reruns of every such pair at once)
+    reruns = {}
+    for e in judged:
         failed = {n: per_pair[(n, e)] for n in names if any(v.passed is False for v in per_pair[(n, e)][0])
                   or per_pair[(n, e)][1]["class"] in ("discretisation", "mismatch")}
         if not failed or e not in external or ref != "reference":
@@ -161,9 +196,18 @@ def compare(case, engines: list[str], out: Path, overrides=(), log=print, cases_
                 diagnosis.unexplained(rows, why)
                 info["diagnosis"] = f"unexplained ({why})"
             continue
-        rdirs = diagnosis.rerun(cases[ref], e, out / "runs" / e, list(failed), out, conv, ref_options, log, batch)
+        reruns[e] = (failed, conv, diagnosis.rerun_requests(cases[ref], e, out / "runs" / e, list(failed), out, conv,
+                                                            ref_options))
+    status2 = submit([r for _, _, rq in reruns.values() for r in rq.values()], executor, log, batch)
+    lost.update({k: err for k, err in status2.items() if err})
+    for e, (failed, conv, requests) in reruns.items():
         for n, (rows, info, _) in failed.items():
-            again, info2, tr2 = pair_checks(cases[ref], n, load_run(rdirs[n]), runs[n][e], e, tol)
+            err = status2[requests[n].key]
+            if err:
+                diagnosis.unexplained(rows, f"the rerun in {'+'.join(conv)} failed: {err}")
+                info["diagnosis"] = f"rerun in {'+'.join(conv)} failed"
+                continue
+            again, info2, tr2 = pair_checks(cases[ref], n, load_run(requests[n].out), runs[n][e], e, tol)
             info2["residual"] = diagnosis.residual(tr2, info["k_first"]) / float(runs[n][ref].particles.r.min())
             diagnosis.explain(rows, {(v.kind, v.quantity): v for v in again}, info, info2, conv,
                               float(runs[n][ref].particles.r.min()), info["budget_obj"])
@@ -172,28 +216,29 @@ def compare(case, engines: list[str], out: Path, overrides=(), log=print, cases_
     # history: what the reset changes on the reference (crossdem.history, where available)
     if ref_options and case.branches:
         notes.append(history_note(case, out / "history"))
-    # ensemble
+    # ensemble: the members of a pair that lost one are not judged
     ens = {n: {e: [] for e in engines} for n in names}
     if results and len(seeds) >= 2:
         for s in seeds:
-            cs = seed_cases[s]
-            if s in own and all(finished_runs(cs, e, out / "runs" / e, options[e]) for e in engines):
+            if s in from_main:
                 log(f"  seed {s}: the main runs in {out / 'runs'} (the same case text)")
-                for n in names:
-                    for e in engines:
+            for e in live:
+                if s in from_main:
+                    for n in names:
                         ens[n][e].append(results[n][e])
-                continue
-            for e in engines:
-                d = run_or_reuse(_cases(cs, [e], engine_overrides or {})[e], e, out / "ensemble" / f"seed{s}" / e, log,
-                                 batch, options[e])
-                for n in names:
-                    ens[n][e].append(keep_read_snapshots(d[n], branch_results(d[n])))
+                elif not status[members[(s, e)].key]:
+                    d = members[(s, e)].dirs()
+                    for n in names:
+                        ens[n][e].append(keep_read_snapshots(d[n], branch_results(d[n])))
         for n in names:
-            for e in engines[1:]:
-                verdicts += biaxial.ensemble_checks(ens[n][ref], ens[n][e], f"{ref}/{e}", n, tol,
-                                                    rigid_limit_quantities(e))
+            for e in judged:
+                errors = [lost[members[(s, x)].key] for s in seeds if s not in from_main for x in (ref, e)
+                          if status[members[(s, x)].key]]
+                verdicts += (lost_rows(f"{ref}/{e}", [n], errors) if errors else
+                             biaxial.ensemble_checks(ens[n][ref], ens[n][e], f"{ref}/{e}", n, tol,
+                                                     rigid_limit_quantities(e)))
     # the verification suite: its own section, with the case's material parameters, not in the verdict
-    ver = verification([e for e in engines if rigid_limit_quantities(e) is None], out, log, cases_dir, batch, case)
+    ver = verification(checked, out, log, cases_dir, batch, case, status=status)
     figs = []
     for n in (names if results else []):
         for fname, fn in ((f"overlay_fig3_{n}.png", fig_overlay), (f"overlay_fig5_{n}.png", fig_fabric),
@@ -201,17 +246,25 @@ def compare(case, engines: list[str], out: Path, overrides=(), log=print, cases_
             fn(results[n], n, out / fname)
             figs.append(fname)
         if len(seeds) >= 2:
-            fig_ensemble(ens[n], n, out / f"ensemble_{n}.png")
+            fig_ensemble({e: v for e, v in ens[n].items() if len(v) == len(seeds)}, n, out / f"ensemble_{n}.png")
             figs.append(f"ensemble_{n}.png")
     if any(len(t) for t, _ in div_curves.values()):
         r_min = float(case.particles.r.min())
         fig_divergence(div_curves, r_min, out / "divergence.png", budgets)
         figs.insert(0, "divergence.png")
     verdict, passed, n_dec = overall(verdicts)
+    if lost:
+        verdict = "NOT JUDGED" if verdict == "AGREE" else verdict      # never AGREE with a run lost
+        notes.append(f"{len(lost)} run{'s' if len(lost) > 1 else ''} failed (their checks are not judged): "
+                     + "; ".join(lost.values()))
     lines = summary_lines(case, engines, verdict, passed, n_dec, notes, div_info)
     write_tables(verdicts, ver, out)
     write_page(case, engines, verdicts, figs, tol, verdict, (passed, n_dec), out, results, ver, lines)
     log(f"verdict: {verdict} ({passed}/{n_dec} decisive checks pass); report {out / 'report.html'}")
+    if lost:
+        for err in lost.values():
+            log(f"  run failed: {err}")
+        return EXIT_FAILED, verdicts
     if verdict == "NOT JUDGED":
         log("  no decisive check compares two engines on this case (see the report)")
     return EXIT_CODES[verdict], verdicts

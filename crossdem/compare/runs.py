@@ -1,12 +1,15 @@
 """Running a case on an engine for compare, or reusing a finished run of it; measuring a specimen branch.
 
-Every run goes through :func:`run_case_into`, i.e. ``adapters.run_into`` (lock, staging directory, swap). A
-run directory is reused only if it holds finished runs of the same case text on the same engine version, made
-with the same engine options (``<dir>.options.json`` beside it).
+Every run goes through ``adapters.run_into`` (lock, staging directory, swap): one at a time in this process
+(:func:`run_or_reuse`), or as one batch of independent runs (:class:`Request`, :func:`submit`) through
+``crossdem.executor`` (``--jobs N`` here, or the workers of a dask.distributed scheduler). A run directory
+is reused only if it holds finished runs of the same case text on the same engine version, made with the
+same engine options (``<dir>.options.json`` beside it).
 """
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -116,6 +119,77 @@ def run_or_reuse(case, engine: str, out: Path, log=print, batch: Batch | None = 
         run_case_into(engine, case, out, progress=progress, **options)
     atomic_text(options_path(out), json.dumps(options, default=str, sort_keys=True))
     return dirs
+
+
+# ----------------------------------------------------------------------------- a batch of runs
+@dataclass
+class Request:
+    """One run a command needs: ``case`` (with its branches) on ``engine`` into the run directory ``out`` with
+    the engine ``options``. ``key`` names it in the batch and in a failure ("compare/seed3/yade");
+    ``command`` is recorded in its meta."""
+    key: str
+    case: object
+    engine: str
+    out: Path
+    options: dict = field(default_factory=dict)
+    command: tuple = ("crossdem", "compare")
+
+    def dirs(self) -> dict:
+        """{run name: run directory} once it has run (a case with branches: ``out/prepare``, ``out/<branch>``)."""
+        if self.case.branches:
+            return {n: Path(self.out) / n for n in ["prepare"] + [b.name for b in self.case.branches]}
+        return {self.case.name: Path(self.out)}
+
+
+def as_run(case):
+    """The case as a task runs it: read back from its text (``Task.case_text``; the same as ``case`` wherever
+    ``dump_toml`` reads back equal, which a branch's dotted ``set`` keys did not always)."""
+    import tomllib
+    from reference_dem.case import case_from_dict, dump_toml
+    return case_from_dict(tomllib.loads(dump_toml(case.raw)), source=case.source)
+
+
+def submit(requests, executor, log=print, batch: Batch | None = None, options_file: bool = True) -> dict:
+    """Run ``requests`` as one batch through ``executor`` (``crossdem.executor.make_executor``): each that is
+    not already finished (:func:`finished_runs`: same case text, engine version and options) becomes a task,
+    and the engine options of each completed one are recorded beside it (``options_file``). A failed or lost
+    task does not stop the others. Returns {key: None (complete or reused), or what went wrong: one line that
+    starts with the key, the engine and the case (``Task.describe``)}."""
+    from reference_dem.case import dump_toml
+    from ..executor import Task
+    batch = batch if batch is not None else Batch(0, quiet=True)
+    status: dict = {r.key: None for r in requests}
+    todo = []
+    for r in requests:
+        if finished_runs(r.case, r.engine, Path(r.out), r.options) or finished_runs(
+                as_run(r.case), r.engine, Path(r.out), r.options):
+            log(f"  {r.engine}: reusing the finished runs in {r.out}")
+            batch.skip()
+            continue
+        log(f"  {r.engine}: running {r.case.name} into {r.out}" + "".join(f", {k}={v}" for k, v in r.options.items()))
+        todo.append(r)
+    if not todo:
+        return status
+    tasks = [Task(key=r.key, engine=r.engine, case_text=dump_toml(r.case.raw), out=str(Path(r.out).absolute()),
+                  options=tuple(sorted(r.options.items())), command=tuple(r.command), source=str(r.case.source or ""))
+             for r in todo]
+    for r, outcome in zip(todo, executor.run(tasks, progress=batch)):
+        if outcome.status == "complete":
+            if options_file:
+                atomic_text(options_path(Path(r.out)), json.dumps(r.options, default=str, sort_keys=True))
+        else:
+            status[r.key] = (outcome.error or f"{r.key}: {r.engine} on case '{r.case.name}': {outcome.status}"
+                             ).splitlines()[0]
+            log(f"  {outcome.status}: {status[r.key]}")
+    return status
+
+
+def run_all(requests, log=print, batch: Batch | None = None, jobs: int | None = 1, scheduler: str | None = None,
+            options_file: bool = True) -> dict:
+    """:func:`submit` through an executor of its own (``jobs=1``: one after the other, in this process)."""
+    from ..executor import make_executor
+    with make_executor(jobs, scheduler) as executor:
+        return submit(requests, executor, log, batch, options_file)
 
 
 # ----------------------------------------------------------------------------- measuring a specimen branch

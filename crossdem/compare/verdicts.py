@@ -10,13 +10,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 EXIT_AGREE, EXIT_DISAGREE, EXIT_NOT_JUDGED = 0, 3, 4
+EXIT_FAILED = 1                                # a run failed or was lost (the report says which)
 EXIT_CODES = {"AGREE": EXIT_AGREE, "DIFFER": EXIT_DISAGREE, "NOT JUDGED": EXIT_NOT_JUDGED}
 SINGLE_ENGINE_KINDS = ("energy balance",)      # checks of one engine's own account, not of a pair
 
 
 @dataclass
 class Verdict:
-    kind: str              # 'divergence', 'wall', 'energy', 'energy balance', 'event', 'same-start', 'ensemble'
+    kind: str              # 'divergence', 'wall', 'energy', 'energy balance', 'event', 'same-start', 'ensemble',
+                           # 'run' (a run of the pair failed: not judged)
     branch: str
     quantity: str
     engines: str

@@ -7,14 +7,14 @@ run with the case's own material parameters where they apply: Kn and its form an
 dashpots' beta, density, thickness, gravity. The impact's dt is 2e-6 s or a thousandth of the contact
 duration if shorter (the clipped impact's discretisation error in e is about 240 dt / t_c, first order,
 tests/test_analytic.py), its duration long enough for the contact; the floor's dt at most a twentieth of
-its critical step.
+its critical step. Its runs (``verification_requests``) go into compare's batch with the others.
 """
 from __future__ import annotations
 
 import math
 from pathlib import Path
 
-from .runs import run_or_reuse
+from .runs import Request, run_all
 
 APPLIED = (("normal_spring", "kn"), ("normal_spring", "form"), ("normal_spring", "tension"), ("dashpots", "beta"))
 
@@ -57,10 +57,36 @@ def verification_cases(cases_dir="cases", case=None) -> tuple:
     return impact, floor
 
 
-def verification(engines: list[str], out: Path, log=print, cases_dir="cases", batch=None, case=None) -> list[dict]:
+def _refusal(eng: str, impact, floor) -> str | None:
+    """Why ``eng`` refuses a verification case (its first line), or None."""
+    from reference_dem.errors import UnsupportedEffectError
+    from adapters import get_adapter
+    try:
+        get_adapter(eng).check(impact)
+        get_adapter(eng).check(floor)
+    except UnsupportedEffectError as e:
+        return str(e).splitlines()[0][:200]
+    return None
+
+
+def verification_requests(engines: list[str], out: Path, cases_dir="cases", case=None) -> list[Request]:
+    """The suite's runs (``runs.Request``, keys ``compare/verification/<engine>/impact`` and ``.../floor``) on
+    the engines that accept both cases, into ``out/verification/<engine>/``."""
+    impact, floor = verification_cases(cases_dir, case)
+    return [Request(f"compare/verification/{eng}/{name}", c, eng, out / "verification" / eng / name)
+            for eng in engines if _refusal(eng, impact, floor) is None
+            for name, c in (("impact", impact), ("floor", floor))]
+
+
+def verification(engines: list[str], out: Path, log=print, cases_dir="cases", batch=None, case=None,
+                 status: dict | None = None) -> list[dict]:
     """The two-disc impact and the disc on a floor on every engine, against the analytic answers; each row
     has ``passed`` (|rel_error| within ``verification_rtol`` of ``case``'s [compare] plus a duration's counting
-    resolution)."""
+    resolution). ``status``: {key: None or the failure} of :func:`verification_requests` already run as part of
+    a batch (``runs.submit``); without it they run here, one after the other. A failed run is a row
+    'run failed' (not judged) naming the failure."""
+    if status is None:
+        status = run_all(verification_requests(engines, out, cases_dir, case), log, batch)
     from reference_dem.analytic import normal_impact, resting_overlap
     from reference_dem.case import COMPARE_DEFAULTS
     from reference_dem.results import load_run
@@ -78,41 +104,49 @@ def verification(engines: list[str], out: Path, log=print, cases_dir="cases", ba
     mf = float(floor.mass()[0])
     g = floor.param("gravity", "g")
     ov_exact = resting_overlap(mf, g, floor.param("normal_spring", "kn"))
-    from reference_dem.errors import UnsupportedEffectError
-    from adapters import get_adapter
     for eng in engines:
-        try:
-            get_adapter(eng).check(impact)
-            get_adapter(eng).check(floor)
-        except UnsupportedEffectError as e:
+        why = _refusal(eng, impact, floor)
+        if why is not None:
             rows.append({"case": "both", "quantity": "refused", "engine": eng, "value": float("nan"),
-                         "exact": float("nan"), "rel_error": float("nan"), "tolerance": rtol,
-                         "note": str(e).splitlines()[0][:200]})
+                         "exact": float("nan"), "rel_error": float("nan"), "tolerance": rtol, "note": why})
             continue
-        dirs = run_or_reuse(impact, eng, out / "verification" / eng / "impact", log, batch)
-        run = load_run(dirs[impact.name])
-        p = run.particles
-        last = p[p.snapshot == p.snapshot.max()]
-        e = float(last.vx.iloc[1] - last.vx.iloc[0]) / v0
-        touching = run.series[run.series.n_contacts > 0].t.to_numpy()
-        dt = impact.dt
-        tc = float(len(touching) * dt) if len(touching) else float("nan")
-        rows.append({"case": "two-disc impact", "quantity": "restitution e", "engine": eng, "value": e,
-                     "exact": e_exact, "rel_error": (e - e_exact) / e_exact, "tolerance": rtol})
-        rows.append({"case": "two-disc impact", "quantity": "contact duration (s)", "engine": eng, "value": tc,
-                     "exact": tc_exact, "rel_error": (tc - tc_exact) / tc_exact,
-                     "tolerance": rtol + 2 * dt / tc_exact, "note": f"counted in steps of dt = {dt:g} s"})
-        dirs = run_or_reuse(floor, eng, out / "verification" / eng / "floor", log, batch)
-        run = load_run(dirs[floor.name])
-        _, cons = run.snapshot(int(run.snapshots.snapshot.iloc[-1]))
-        ov = float(cons.overlap.iloc[0]) if len(cons) else float("nan")
-        fw = float(run.series.wall_bottom_fy.iloc[-1])
-        rows.append({"case": "disc on a floor", "quantity": "overlap m g / Kn (m)", "engine": eng, "value": ov,
-                     "exact": ov_exact, "rel_error": (ov - ov_exact) / ov_exact, "tolerance": rtol})
-        rows.append({"case": "disc on a floor", "quantity": "floor force -m g (N)", "engine": eng, "value": fw,
-                     "exact": -mf * g, "rel_error": (fw + mf * g) / (mf * g), "tolerance": rtol})
+        for name, label in (("impact", "two-disc impact"), ("floor", "disc on a floor")):
+            lost = status.get(f"compare/verification/{eng}/{name}")
+            if lost:
+                rows.append({"case": label, "quantity": "run failed", "engine": eng, "value": float("nan"),
+                             "exact": float("nan"), "rel_error": float("nan"), "tolerance": rtol, "note": lost[:200]})
+            elif name == "impact":
+                rows += _impact_rows(load_run(out / "verification" / eng / name), impact.dt, eng, v0, e_exact,
+                                     tc_exact, rtol)
+            else:
+                rows += _floor_rows(load_run(out / "verification" / eng / name), eng, mf, g, ov_exact, rtol)
     for r in rows:
         r["passed"] = bool(abs(r["rel_error"]) <= r["tolerance"]) if r["rel_error"] == r["rel_error"] else None
         r["parameters"] = params
         r.setdefault("note", "")
     return rows
+
+
+def _impact_rows(run, dt: float, eng: str, v0: float, e_exact: float, tc_exact: float, rtol: float) -> list[dict]:
+    """The impact's restitution and contact duration on ``eng`` (its run, ``load_run``)."""
+    p = run.particles
+    last = p[p.snapshot == p.snapshot.max()]
+    e = float(last.vx.iloc[1] - last.vx.iloc[0]) / v0
+    touching = run.series[run.series.n_contacts > 0].t.to_numpy()
+    tc = float(len(touching) * dt) if len(touching) else float("nan")
+    return [{"case": "two-disc impact", "quantity": "restitution e", "engine": eng, "value": e,
+             "exact": e_exact, "rel_error": (e - e_exact) / e_exact, "tolerance": rtol},
+            {"case": "two-disc impact", "quantity": "contact duration (s)", "engine": eng, "value": tc,
+             "exact": tc_exact, "rel_error": (tc - tc_exact) / tc_exact,
+             "tolerance": rtol + 2 * dt / tc_exact, "note": f"counted in steps of dt = {dt:g} s"}]
+
+
+def _floor_rows(run, eng: str, mf: float, g: float, ov_exact: float, rtol: float) -> list[dict]:
+    """The resting disc's overlap and floor force on ``eng`` (its run, ``load_run``)."""
+    _, cons = run.snapshot(int(run.snapshots.snapshot.iloc[-1]))
+    ov = float(cons.overlap.iloc[0]) if len(cons) else float("nan")
+    fw = float(run.series.wall_bottom_fy.iloc[-1])
+    return [{"case": "disc on a floor", "quantity": "overlap m g / Kn (m)", "engine": eng, "value": ov,
+             "exact": ov_exact, "rel_error": (ov - ov_exact) / ov_exact, "tolerance": rtol},
+            {"case": "disc on a floor", "quantity": "floor force -m g (N)", "engine": eng, "value": fw,
+             "exact": -mf * g, "rel_error": (fw + mf * g) / (mf * g), "tolerance": rtol}]

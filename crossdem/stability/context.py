@@ -5,6 +5,13 @@ stages); ``Context.attempt(case)`` applies the harness's time-step guard and the
 runs the engine and reads the result back, and never raises for what an engine does: refused,
 missing, failed and crashed runs come back as an ``Attempt``. In-process reference runs are under a
 memory cap (``memory_cap``) so that a runaway allocation fails fast instead of swapping.
+
+The suite runs a cell's first run through the executor (``crossdem.executor``), with the other cells'
+runs: a ``Context`` made with ``planning=True`` stops the check at its first attempt that would run and
+raises ``Planned`` with that run's ``Task`` (the checks before it, guard, adapter and engine, are made
+for real); a ``Context`` given ``ran`` (the tasks and their outcomes by (sub, force)) turns that outcome
+into the ``Attempt`` instead of running it again. Every later attempt (a replay, a run with hooks) runs
+in this process as before.
 """
 from __future__ import annotations
 
@@ -65,11 +72,25 @@ class StepProgress(RunLine):
         super().step(sim, stage, done, total)
 
 
+class Planned(Exception):
+    """Raised by a planning ``Context`` at a check's first attempt that would run: ``task`` is that run (None:
+    it cannot be a task, e.g. it has hooks: the cell runs in this process)."""
+
+    def __init__(self, task):
+        super().__init__(task.key if task is not None else "in-process")
+        self.task = task
+
+
+# how a task's outcome reads as an attempt: the run's own exception classes that mean 'failed' (the rest crashed)
+FAILED_TYPES = frozenset({"CrossdemError", "EngineFailedError", "ResultError", "CaseError", "TimeStepError",
+                          "UnsupportedEffectError", "RunLockedError", "EngineMissingError"})
+
+
 class Context:
     """What a check needs: the case file, the engine, a place for its runs."""
 
     def __init__(self, case_path: Path, engine: str, adapter, out_dir: Path, stream=None, quiet: bool = True,
-                 max_stage_steps: int | None = None):
+                 max_stage_steps: int | None = None, planning: bool = False, ran: dict | None = None):
         self.case_path, self.engine, self.adapter = Path(case_path), engine, adapter
         self.out_dir = Path(out_dir)
         self.stream = stream or sys.stderr
@@ -77,6 +98,19 @@ class Context:
         # quick mode (external engines only): fixed-duration stages (no 'until') capped at this many steps
         self.max_stage_steps = None if engine == "reference" else max_stage_steps
         self.capped: dict[str, int] = {}
+        self.planning = planning
+        self.ran = dict(ran or {})         # (sub, force) -> (task, outcome): runs made by the executor
+        self.ran_s = 0.0                   # their own wall times (meta.json), part of the cell's time
+        self.task_problems: list[str] = [] # outcome statuses that are the executor's (lost, refused by a worker)
+
+    def task(self, case, sub: str = "run", force: bool = False):
+        """The run of ``attempt(case, sub, force)`` as an executor task (``crossdem.executor.Task``)."""
+        from reference_dem.case import dump_toml
+        from ..executor import Task
+        return Task(key=f"stability/{self.case_path.stem}/{self.engine}/{sub}", engine=self.engine,
+                    case_text=dump_toml(case.raw), out=str((self.out_dir / sub).resolve()),
+                    options=(("force_dt", bool(force)),), command=("crossdem", "stability", str(self.case_path)),
+                    source=str(case.source or self.case_path))
 
     @property
     def is_reference(self) -> bool:
@@ -115,6 +149,11 @@ class Context:
                 profile().which()
             except EngineMissingError as e:
                 return Attempt("missing", str(e), e)
+        if self.planning:
+            raise Planned(None if hooks else self.task(case, sub, force))
+        done = None if hooks else self.ran.pop((sub, bool(force)), None)
+        if done is not None and done[0].case_text == dump_toml(case.raw):
+            return self.attempt_of(done[1], run_dir, t0)
         progress = StepProgress(f"{case.name} on {self.engine}", self.stream, quiet=self.quiet)
         progress.hooks.extend(hooks)
         status, msg, err = "complete", "", None
@@ -142,6 +181,59 @@ class Context:
             except ResultError as e:
                 att.status, att.message, att.error = "failed", f"result refused: {e}", e
         return att
+
+
+    def attempt_of(self, outcome, run_dir: Path, t0: float) -> Attempt:
+        """The ``Attempt`` of a run the executor made (``crossdem.executor.Outcome``), as ``attempt`` would have
+        made it here: complete (read back), failed (the run's own error), crashed; a lost task or one a worker
+        refused is recorded in ``task_problems``. Its wall time is the run's own (meta.json), plus reading it."""
+        from reference_dem.results import load_run
+        meta = read_json(run_dir / "meta.json") if (run_dir / "meta.json").exists() else None
+        detail = getattr(outcome, "detail", None) or task_error(outcome)
+        kind = getattr(outcome, "exc_type", None) or crash_kind(meta, detail)
+        if outcome.status == "complete":
+            status, msg = "complete", ""
+        elif outcome.status == "refused" and (kind == "EngineMissingError" or "not found on PATH" in detail):
+            status, msg = "missing", str(detail)    # (installed here: checked before the batch) a worker lacks it
+            self.task_problems.append("refused")
+        elif outcome.status in ("failed", "refused") and (kind is None or kind in FAILED_TYPES):
+            status, msg = "failed", str(detail)     # (a refusal inside run_into: a failed run, as in this process)
+        elif outcome.status in ("failed", "refused"):
+            status, msg = "crashed", f"{kind}: {detail}"
+        else:                                       # lost, interrupted: the executor's
+            status, msg = "crashed", f"{outcome.status}: {outcome.error or detail}"
+            self.task_problems.append(outcome.status)
+        att = Attempt(status, msg, None, run_dir, written=run_dir.exists())
+        att.meta = meta
+        if status == "complete":
+            try:
+                att.run = load_run(run_dir)
+            except ResultError as e:
+                att.status, att.message, att.error = "failed", f"result refused: {e}", e
+        own = float((att.meta or {}).get("wall_time_s") or getattr(outcome, "wall_s", None) or 0.0)
+        self.ran_s += own
+        att.wall_s = own + time.perf_counter() - t0
+        return att
+
+
+def task_error(outcome) -> str:
+    """A task's error as the run said it (``crossdem.executor`` puts the task, engine and case in front)."""
+    text = str(outcome.error or outcome.status)
+    head = outcome.task.describe() + ": "
+    return text[len(head):] if text.startswith(head) else text
+
+
+def crash_kind(meta: dict | None, detail: str) -> str | None:
+    """The exception class of a run that crashed (not a CrossdemError: its meta.json error reads 'Name: ...',
+    ``reference_dem.rundir.reason_of``), else None."""
+    import re
+    import reference_dem.errors as errors
+    said = str((meta or {}).get("error") or "")
+    m = re.match(r"([A-Za-z_]\w*(?:Error|Exception|Exit)): ", said)
+    if m is None or not str(detail).startswith(said[m.end():][:60]):
+        return None
+    known = getattr(errors, m.group(1), None)
+    return None if isinstance(known, type) and issubclass(known, errors.CrossdemError) else m.group(1)
 
 
 def _release(e: BaseException) -> None:

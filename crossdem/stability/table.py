@@ -41,8 +41,9 @@ def cell_text(v: Verdict) -> str:
 
 
 def write_table(out: Path, verdicts: list[Verdict], engines: list[str], criteria: dict[str, str],
-                descriptions: dict[str, str]) -> None:
-    """The table's files in ``out``; ``criteria`` and ``descriptions`` by case (file stem)."""
+                descriptions: dict[str, str], measured: str | None = None) -> None:
+    """The table's files in ``out``; ``criteria`` and ``descriptions`` by case (file stem); ``measured``: how the
+    times were measured when not one run at a time (a sentence of stability.md)."""
     out = Path(out)
     buf = io.StringIO(newline="")
     w = csv.writer(buf)
@@ -54,7 +55,7 @@ def write_table(out: Path, verdicts: list[Verdict], engines: list[str], criteria
     atomic_text(out / "stability.json", json.dumps([asdict(v) for v in verdicts], indent=1, default=figure_json))
     cases = list(dict.fromkeys(v.case for v in verdicts))
     by = {(v.case, v.engine): v for v in verdicts}
-    atomic_text(out / "stability.md", markdown(cases, engines, by, criteria, descriptions))
+    atomic_text(out / "stability.md", markdown(cases, engines, by, criteria, descriptions, measured))
     try:
         _figure(out / "stability.png", cases, engines, by)
     except Exception as e:                                   # noqa: BLE001  (the figure is optional)
@@ -62,11 +63,12 @@ def write_table(out: Path, verdicts: list[Verdict], engines: list[str], criteria
 
 
 def markdown(cases: list[str], engines: list[str], by: dict, criteria: dict[str, str],
-             descriptions: dict[str, str]) -> str:
+             descriptions: dict[str, str], measured: str | None = None) -> str:
     L = ["# Hard cases: numerical stability", "",
          "Cell: outcome (criterion). stable: ran and the criterion holds; refused: refused before running (reason "
          "below); failed: stopped, crashed, or finished without meeting the criterion; missing: engine not "
-         "installed. (n/a): the engine did not run the case. Expected outcome per case in the second column.", "",
+         "installed. (n/a): the engine did not run the case. Expected outcome per case in the second column."
+         + (f" Times (s): measured {measured}." if measured else ""), "",
          "| case | expected | " + " | ".join(engines) + " |", "|---|---|" + "---|" * len(engines)]
     for c in cases:
         exp = " / ".join(dict.fromkeys(by[(c, e)].expected + (" (reference)" if e == "reference" and len(

@@ -12,11 +12,15 @@ from .plan import make_plan
 from .report import write_report
 
 
-def sweep(case_path, out, overrides=(), log=print, callback=None, quiet=False, force_dt=False, **plan_options) -> dict:
-    """Plan, run (resuming) and report a sweep: {'plan', 'results', 'df', 'analysis', 'figures'}."""
+def sweep(case_path, out, overrides=(), log=print, callback=None, quiet=False, force_dt=False, jobs=1,
+          scheduler=None, **plan_options) -> dict:
+    """Plan, run (resuming) and report a sweep: {'plan', 'results', 'df', 'analysis', 'figures'}. ``jobs`` runs
+    at once on this machine (1: one after the other, in this process), or on the workers of ``scheduler``
+    (an address, or 'local': a LocalCluster), through ``crossdem.executor``."""
     plan = make_plan(case_path, overrides, **plan_options)
     out = Path(out)
-    results = run_sweep(plan, out, log=log, callback=callback, quiet=quiet, force_dt=force_dt)
+    results = run_sweep(plan, out, log=log, callback=callback, quiet=quiet, force_dt=force_dt, jobs=jobs,
+                        scheduler=scheduler)
     rep = write_report(plan, results, out)
     log(f"report: {out / 'sweep.md'}, {out / 'sweep.csv'}, {', '.join(rep['figures'])}")
     return {"plan": plan, "results": results, **rep}
@@ -32,7 +36,9 @@ def add_parser(sub) -> None:
                     "quantities against the converged run of the same engine and the wall time, and write "
                     "sweep.md, sweep.csv, recommendations.csv and sweep_<axis>.png to --out. Interrupt at any time "
                     "(Ctrl-C) and rerun the same command to resume: finished points are reused, unfinished ones run "
-                    "again. Exit status 0: done; 1: some point failed; 2: bad input; 130: interrupted.",
+                    "again. The runs go through one executor: --jobs N at once on this machine, or the workers of "
+                    "--scheduler. Exit status 0: done; 1: some point failed (or its worker was lost); 2: bad input; "
+                    "130: interrupted.",
         epilog="Example: crossdem sweep cases/biaxial46.toml --out runs/sweep --axes dt,rate "
                "--values-dt 1crit,1e-4,5e-5,2.5e-5")
     sw.add_argument("case", help="a biaxial case with branches, e.g. cases/biaxial46.toml")
@@ -49,6 +55,27 @@ def add_parser(sub) -> None:
                     help="override a case value for the whole sweep")
     sw.add_argument("--force", action="store_true", help="also run points above the estimated critical step")
     sw.add_argument("--quiet", action="store_true", help="no in-run progress line")
+    add_batch_arguments(sw)
+
+
+def add_batch_arguments(parser) -> None:
+    """--jobs and --scheduler: how a batch command's independent runs are run (``crossdem.executor``)."""
+    parser.add_argument("--jobs", type=int, default=None, metavar="N",
+                        help="runs at once on this machine (default: its number of cores; 1: one after the other, "
+                             "in this process, as before); the wall time reported per run is that run's own")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS|local",
+                        help="send the runs to a running dask.distributed scheduler (e.g. tcp://host:8786), or "
+                             "'local': start a LocalCluster of --jobs workers")
+
+
+def batch_options(args) -> dict:
+    """{'jobs', 'scheduler'} from the parsed --jobs and --scheduler (jobs: at least 1)."""
+    import os
+    from reference_dem.errors import CaseError
+    jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
+    if jobs < 1:
+        raise CaseError("--jobs", jobs, "a number of runs at once, 1 or more")
+    return {"jobs": int(jobs), "scheduler": args.scheduler or None}
 
 
 def cli_sweep(args) -> int:
@@ -68,15 +95,19 @@ def cli_sweep(args) -> int:
                 profiles = [o for a in axes if a in registry.names() for o in registry.get(a).profiles(e, options)]
                 for o in profiles or [{}]:
                     ad.profile(**o).which()
+        batch = batch_options(args)
         plan = make_plan(args.case, args.overrides, axes=axes, engines=engines, branch=args.branch, **options)
         for e in engines:               # the engine must take the case (the form axis is the reference's only)
             get_adapter(e).check(load_case(args.case, args.overrides))
+        from ..executor import make_executor
+        executor = make_executor(**batch)           # a bad --scheduler: refused before anything is written
     except (CaseError, UnsupportedEffectError, EngineMissingError, ValueError) as e:
         sys.stderr.write(f"crossdem: error: {e}\n")
         return 2
     out = Path(args.out)
     try:
-        results = run_sweep(plan, out, quiet=args.quiet, force_dt=args.force)
+        with executor:
+            results = run_sweep(plan, out, quiet=args.quiet, force_dt=args.force, executor=executor, **batch)
         rep = write_report(plan, results, out)
     except KeyboardInterrupt:
         sys.stderr.write(f"\ncrossdem: interrupted; finished points in {out} are kept, unfinished ones will run "

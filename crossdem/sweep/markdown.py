@@ -25,6 +25,21 @@ def join_and(words: list[str]) -> str:
     return ", ".join(words[:-1]) + " and " + words[-1] if len(words) > 1 else "".join(words)
 
 
+def how_measured(mach: dict) -> str:
+    """How many runs shared the machine while the times were measured ('one run at a time', or with --jobs)."""
+    jobs, sched = mach.get("jobs") or 1, mach.get("scheduler")
+    if sched == "local":
+        return (f"on the {jobs} workers of a dask LocalCluster on {mach.get('cores')} cores (each run's own time, "
+                "not the batch's, slowed by the runs beside it as on any shared machine)")
+    if sched:
+        return (f"on the workers of the dask scheduler {sched} (each run's own time; the workers' machines and how "
+                "many runs each ran at once are not recorded here)")
+    if jobs <= 1:
+        return "one run at a time"
+    return (f"with up to {jobs} runs at once on {mach.get('cores')} cores (`--jobs {jobs}`: each run's own time, "
+            "not the batch's, slowed by the runs beside it as on any shared machine)")
+
+
 def render(plan, df, an: dict, mach: dict, figs: list, axes) -> str:
     """The report's text; ``axes``: the registry's axes, in the order of their sections."""
     s = plan.settings
@@ -33,7 +48,7 @@ def render(plan, df, an: dict, mach: dict, figs: list, axes) -> str:
     L = [f"# What accuracy costs in time: {plan.case_name}, branch {plan.branch}", "",
          f"Machine: {mach.get('cpu')} ({mach.get('cores')} cores), {mach.get('system')}, host {mach.get('host')}, "
          f"Python {mach.get('python')}, numba {mach.get('numba', '?')}; load average at the report "
-         f"{mach.get('load_average')}. Wall times are measured, one run at a time, from each run's `meta.json`: "
+         f"{mach.get('load_average')}. Wall times are measured, {how_measured(mach)}, from each run's `meta.json`: "
          "for the reference the sum of its stages' wall times (stepping and output; `meta_wall_time_s` in "
          "sweep.csv adds the set-up and the one-off numba compilation of a kernel not met before), for YADE the "
          "whole process with its start-up (about half a second).", "",

@@ -57,7 +57,10 @@ def write_report(plan, results: list, out: Path, mach: dict | None = None) -> di
     out = Path(out)
     an = analyse(plan, results)
     df = an["df"]
-    mach = mach or machine()
+    mach = dict(mach or machine())
+    ran = [r for r in results if r and r.get("status") == "complete"]
+    mach.setdefault("jobs", max([int(r.get("jobs") or 1) for r in ran], default=1))   # (point.json: how many at once)
+    mach.setdefault("scheduler", next((r["scheduler"] for r in ran if r.get("scheduler")), None))
     atomic_text(out / "sweep.csv", df.to_csv(index=False))
     atomic_text(out / "recommendations.csv", pd.DataFrame(an["recs"]).to_csv(index=False))
     figs = []
