@@ -62,24 +62,26 @@ class Part:
         return "crossdem " + " ".join(self.argv(work))
 
 
+# compare, sweep and stability run one run at a time (--jobs 1): their time figures are each run's own on an
+# otherwise idle machine, as the reports of record before the executor
 PARTS: tuple[Part, ...] = (
     Part("compare", "compare/biaxial46", "The paper case on three engines",
          "the 46-disc biaxial test (phi = 30 and 15 deg) on the reference, YADE and LIGGGHTS: same-start "
          "trajectories against the error budget, walls, energies, the ensemble of packings, each difference "
          "diagnosed by the engines' conventions; the contact-level verification in its own section; verdicts "
          "against the case's [compare] tolerances (report.html has the figures)",
-         ("compare", CASE, "--engines", "reference,yade,liggghts", "--out", "{work}"), "report.md",
+         ("compare", CASE, "--engines", "reference,yade,liggghts", "--jobs", "1", "--out", "{work}"), "report.md",
          {0: "the engines agree", 3: "the engines differ: a finding, written in the report",
           4: "nothing decisive to judge: a finding, written in the report"},
          needs=("yade", "liggghts")),
     Part("sweep", "sweep", "What accuracy costs in time",
          "the accuracy-cost sweep of the paper case's first branch: time step, loading rate, disc count, "
          "normal-force form, YADE precision; the cheapest setting within 1 % of converged",
-         ("sweep", CASE, "--engines", "reference,yade", "--out", "{work}"), "sweep.md",
+         ("sweep", CASE, "--engines", "reference,yade", "--jobs", "1", "--out", "{work}"), "sweep.md",
          {0: "done", 1: "some point failed, listed in the report"}, needs=("yade",)),
     Part("stability", "stability", "Hard cases: numerical stability",
          "every hard case (cases/hard) on every engine: stable / refused / failed / missing, with the figures",
-         ("stability", "--out", "{work}"), "stability.md",
+         ("stability", "--jobs", "1", "--out", "{work}"), "stability.md",
          {0: "done", 1: "the reference fails a criterion, see the table"}, needs=("yade", "liggghts")),
     Part("bench", "bench", "What the reference costs",
          "time per step of the reference beside YADE and LIGGGHTS: cost of each effect, the 46-disc compression, "
