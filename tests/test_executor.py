@@ -37,7 +37,8 @@ VARIANTS = {"dt1e-4": [], "dt5e-5": ["time.dt=5e-5"], "beta0": ["effects.dashpot
 # to be caught running (a few seconds), and one far beyond a time limit
 DRIFT = "particles.list=[{x=-0.010075, y=0.0, r=0.010, vx=-1e-6}, {x=0.010075, y=0.0, r=0.010, vx=1e-6}]"
 LONG = [DRIFT, "stages.impact.duration=6000.0", "output.series_every=1000000", "output.snapshot_every=0"]
-VERY_LONG = [DRIFT, "stages.impact.duration=100000.0", "output.series_every=10000000",
+# (2e10 steps: minutes even on a fast machine, well within the estimate's 24 h at its 1.38 us per step bound)
+VERY_LONG = [DRIFT, "stages.impact.duration=2000000.0", "output.series_every=1000000000",
              "output.snapshot_every=0"]
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::ResourceWarning",
