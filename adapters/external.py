@@ -405,7 +405,7 @@ class ExternalAdapter(Adapter):
                 "engine": {"name": self.name, "version": prof.version(), "executable": prof.executable},
                 "command": command, "dt": case.dt, "dt_crit": critical_step(case)[0],
                 "n_particles": case.particles.n, "thickness": case.thickness, "density": case.density,
-                "walls": [{"name": w.name, "point": w.point, "normal": w.normal} for w in case.walls],
+                "walls": _meta_walls(case),
                 "effects": {k: dict(v.params) for k, v in case.effects.items()},
                 "velocity_convention": "whole-step",
                 "specimen": dict(case.specimen) if case.specimen else None,
@@ -509,8 +509,51 @@ def _end_meta(out: Path, meta: dict, status: str, error: str) -> None:
         pass
 
 
+def _meta_walls(case) -> list[dict]:
+    """meta.walls as the reference writes it: a plane's name, point, normal; a segment's ``walls.wall_table``
+    entry (shape, end), with ``rotates: true`` where it rotates in some stage (what resultfiles reads)."""
+    from reference_dem.stages import rotating_walls
+    from reference_dem.walls import wall_table
+    rot = rotating_walls(case)
+    return [{"name": w.name, "point": w.point, "normal": w.normal} if w.shape == "plane" else
+            dict(wall_table(w), **({"rotates": True} if w.name in rot else {})) for w in case.walls]
+
+
+def walls_at(walls: list, row, start) -> list[dict]:
+    """The walls of a run (``meta.walls``: their geometry at the run's start) at the series row ``row``, as
+    state-file entries (``reference_dem.walls.wall_table``'s layout: name, shape, point, normal, a segment's
+    end; ``angle`` for a wall with a ``wall_<w>_angle`` column). ``start`` is the run's first series row.
+
+    The point is the row's. A segment moves rigidly: its end and normal turn by the angle it turned since the
+    start (``wall_<w>_angle`` of ``row`` minus that of ``start``; ``walls.turn`` about the first point), and
+    the end is carried by the point's displacement; a segment that does not turn is only carried. A plane's
+    normal is meta's (planes do not turn)."""
+    from reference_dem.walls import turn
+    out = []
+    for w in walls:
+        name, shape = w["name"], w.get("shape", "plane")
+        point = [float(row[f"wall_{name}_x"]), float(row[f"wall_{name}_y"])]
+        entry = {"name": name, "shape": shape, "point": point, "normal": [float(c) for c in w["normal"]]}
+        angle = f"wall_{name}_angle"
+        turned = float(row[angle]) - float(start[angle]) if angle in row.index else 0.0
+        if shape == "segment":
+            if w.get("end") is None:
+                raise ResultError(f"meta.json: segment wall '{name}' has no 'end' (its second end point)")
+            a0, b0 = [float(c) for c in w["point"]], [float(c) for c in w["end"]]
+            if turned != 0.0:
+                b0 = list(turn(b0, a0, turned))
+                entry["normal"] = list(turn(entry["normal"], (0.0, 0.0), turned))
+            entry["end"] = [b0[0] + (point[0] - a0[0]), b0[1] + (point[1] - a0[1])]
+        if angle in row.index:
+            entry["angle"] = float(row[angle])
+        out.append(entry)
+    return out
+
+
 def state_from_run(run_dir: Path, stage: str) -> dict:
-    """A state file (reference_dem.case.STATE_FORMAT) from the snapshot that ends ``stage`` in a finished run."""
+    """A state file (reference_dem.case.STATE_FORMAT) from the snapshot that ends ``stage`` in a finished run:
+    its particles (whole-step velocities) and every wall as ``walls_at`` gives it at that step (a segment's end
+    and normal where the engine left them, the angle of a rotating wall), the entries the reference writes."""
     from reference_dem.case import STATE_FORMAT
     from reference_dem.results import load_run
     run = load_run(run_dir)
@@ -523,5 +566,4 @@ def state_from_run(run_dir: Path, stage: str) -> dict:
     return {"format": STATE_FORMAT, "case": run.meta.get("case_name"), "stage": stage, "step": step,
             "t": float(snaps.t.iloc[-1]), "engine": run.meta.get("engine", {}).get("name"),
             "particles": {c: parts[c].astype(float).tolist() for c in ("x", "y", "r", "vx", "vy", "omega")},
-            "walls": [{"name": w["name"], "point": [float(row[f"wall_{w['name']}_x"]), float(row[f"wall_{w['name']}_y"])],
-                       "normal": list(w["normal"])} for w in run.meta["walls"]]}
+            "walls": walls_at(run.meta["walls"], row, run.series.iloc[0])}

@@ -13,16 +13,19 @@ ARCHITECTURE.md and the engines notes):
 | gravity | `NewtonIntegrator(gravity=(0, -g, 0))`, otherwise `(0, 0, 0)`; `damping = 0` always |
 | rolling_resistance (model viscous) | `ViscElMat(mR, mRtype=1)`: YADE 2023.02a computes -mR abs(Fn) w_rel (its `normalized()` result is discarded); discs mR = mu_r, walls mR so that 2/(1/mR + 1/mR_w) = wall_mu_r |
 | discs (C1) | `sphere()` with `blockedDOFs = 'zXY'`, mass rho pi R^2 t and inertia m R^2/2 set explicitly |
-| walls | `utils.wall(point, axis, sense)`, axis-aligned, moved kinematically through `state.vel` |
-| servo (C11) | one PyRunner after the forces and before Newton: v = G (F_target - abs(F.n)) clipped, as ours |
+| walls | all axis-aligned planes: `utils.wall(point, axis, sense)`; otherwise every wall a box of zero thickness (`utils.box`, `Ig2_Box_Sphere_ScGeom`: a segment's interior and end points as the reference's, planes tilted at any angle; adapters/yade_walls.py); moved kinematically through `state.vel` (and `angVel` for rotating walls) |
+| servo (C11) | one PyRunner after the forces and before Newton: v = G (F_target - abs(F.n)) clipped, as ours (a box wall: along its current normal) |
+| rotate (box walls) | the same PyRunner: angVel = omega, vel = omega x (P(n+1) - C), pos = P(n+1) - vel dt, so that Newton turns the box exactly by omega dt about C and the law sees omega x (X - C) at every wall point X; series angle (sum of omega dt) and torque about C |
 | initial velocities | half-step v(-dt/2) from the reference's F(0) (YADE's state.vel is v(n-1/2)) |
 | stages | `STAGES` from `reference_dem.stages.plan_stages` (steps, check_every, criteria, on_timeout), run by `control()`; `yade_stages.csv` logs each end; on_timeout = fail stops the run there and the reader fails it; a `crossdem-progress` line on stdout at each stage's start and end and at most once a second (adapters.external.ProgressRelay) |
 | energy account | every series row: the reference's ENERGY_COLUMNS, computed by the script (adapters/yade_control.py); engine option `energy` = full / light / auto |
 
 Refused before any file is written: cohesion, incremental normal spring, tension allowed,
-lever 'radius' with a tangential spring, non-axis-aligned walls. Frictional walls run: YADE's
-wall lever is R - overlap (`Ig2_Wall_Sphere_ScGeom` puts the contact point on the wall plane),
-the reference's R - overlap/2 unless it runs in YADE's conventions.
+lever 'radius' with a tangential spring. Frictional walls
+run: the lever of a `utils.wall` is R - overlap (`Ig2_Wall_Sphere_ScGeom` puts the contact point on the
+wall plane: the reference's convention wall_lever_full_overlap, which applies to such cases only), a box
+wall's R - overlap/2 (the middle of the overlap, the reference's own; a rotating box's velocity and torque at
+that point: convention wall_velocity_mid_overlap).
 Reader (adapters/yade_reader.py): strict; half-step velocities become whole-step ones with the
 forces of the same step; contact forces act on id2 (walls are id1); YADE stores only the elastic
 shear force, so the script adds back the viscous part of sticking contacts, as YADE computes it.
@@ -32,10 +35,11 @@ from __future__ import annotations
 from pathlib import Path
 
 from reference_dem import effects
-from reference_dem.stages import plan_stages
+from reference_dem.stages import plan_stages, rotating_walls
 
-from .external import fmt as _f, off_axis, wall_axis, ExternalAdapter, Profile
-from .yade_control import CONTROL, NO_SERVO, SERVO
+from . import yade_walls
+from .external import fmt as _f, wall_axis, ExternalAdapter, Profile
+from .yade_control import BOX_HELPERS, BOX_MOTIONS, NO_SERVO, SERVO, control_text
 from .yade_reader import read_yade
 
 ENERGY_MODES = ("auto", "full", "light")
@@ -59,7 +63,8 @@ class YadeAdapter(ExternalAdapter):
     supported_effects = frozenset({"gravity", "normal_spring", "tangential_spring", "dashpots", "coulomb",
                                    "rolling_resistance"})
 
-    wall_geometry = "axis-aligned lines (YADE's infinite utils.wall)"
+    wall_geometry = ("planes at any angle and segments (YADE's utils.wall for axis-aligned planes, else boxes of "
+                     "zero thickness)")
     precisions = PRECISIONS
     engine_options = {**ExternalAdapter.engine_options,
                       "precision": "YADE's build: " + ", ".join(PRECISIONS) + " (default double)",
@@ -70,7 +75,7 @@ class YadeAdapter(ExternalAdapter):
     # SPEC.engines["yade"]), the stage options, the walls, all at once
 
     def wall_refusals(self, case) -> list[tuple[str, str]]:
-        return off_axis(case.walls, AXIS_ALIGNED)
+        return yade_walls.refusals(case)
 
     def profile(self, precision: str = "double", timeout_s: float = 3600.0, energy: str = "auto", **_) -> Profile:
         from reference_dem.errors import CaseError
@@ -151,19 +156,23 @@ def script(case, energy: str = "auto") -> str:
     L += [f"dmat = O.materials.append(ViscElMat(kn=2 * KN, ks=2 * KT, cn=2 * CN, cs=2 * CT, frictionAngle=PHI, "
           f"density=RHO{roll}, label='disc'))",
           f"wmat = O.materials.append(ViscElMat(kn=2 * KN, ks=2 * KT, cn=2 * CN, cs=2 * CT, frictionAngle=PHI_W, "
-          f"density=RHO{roll.replace('MR', 'MR_W', 1)}, label='wall'))", "", "# walls (ids 0 .. NW-1): infinite, axis-aligned, moved kinematically",
-          "WALLS = []"]
+          f"density=RHO{roll.replace('MR', 'MR_W', 1)}, label='wall'))", ""]
+    boxes = yade_walls.uses_boxes(case)
     ip2 = ("Ip2_ViscElMat_ViscElMat_ViscElPhys(frictAngle=MatchMaker(matches=((dmat, dmat, PHI), (dmat, wmat, PHI_W), "
            "(wmat, wmat, PHI_W))))" if "coulomb" in e else "Ip2_ViscElMat_ViscElMat_ViscElPhys()")
-    for w in case.walls:
-        axis, sense = _axis(w)
-        L.append(f"WALLS.append(O.bodies.append(utils.wall(({_f(w.point[0])}, {_f(w.point[1])}, 0.0), axis={axis}, "
-                 f"sense={sense}, material=wmat)))   # {w.name}")
-    first = case.stages[0].walls
-    for k, w in enumerate(case.walls):
-        if first[w.name].kind == "velocity":     # a prescribed wall moves from the start: v(-dt/2) = v
-            vx, vy = first[w.name].velocity
-            L.append(f"O.bodies[WALLS[{k}]].state.vel = Vector3({_f(vx)}, {_f(vy)}, 0.0)   # {w.name}")
+    if boxes:
+        L += [BOX_HELPERS, *yade_walls.box_lines(case)]
+    else:
+        L += ["# walls (ids 0 .. NW-1): infinite, axis-aligned, moved kinematically", "WALLS = []"]
+        for w in case.walls:
+            axis, sense = _axis(w)
+            L.append(f"WALLS.append(O.bodies.append(utils.wall(({_f(w.point[0])}, {_f(w.point[1])}, 0.0), "
+                     f"axis={axis}, sense={sense}, material=wmat)))   # {w.name}")
+        first = case.stages[0].walls
+        for k, w in enumerate(case.walls):
+            if first[w.name].kind == "velocity":     # a prescribed wall moves from the start: v(-dt/2) = v
+                vx, vy = first[w.name].velocity
+                L.append(f"O.bodies[WALLS[{k}]].state.vel = Vector3({_f(vx)}, {_f(vy)}, 0.0)   # {w.name}")
     L.append("WALL_NORMALS = [" + ", ".join(f"({_f(w.normal[0])}, {_f(w.normal[1])})" for w in case.walls) + "]")
     L += ["", "# discs (C1): mass rho pi R^2 t, inertia m R^2 / 2, 2D by blocked DOFs; v and spin are v(-dt/2)",
           "DISCS = [  # x, y, r, vx(-dt/2), vy(-dt/2), omega(-dt/2)"]
@@ -195,6 +204,8 @@ def script(case, energy: str = "auto") -> str:
                 motions.append("('fixed',)")
             elif m.kind == "velocity":
                 motions.append(f"('velocity', {_f(m.velocity[0])}, {_f(m.velocity[1])})")
+            elif m.kind == "rotate":
+                motions.append(f"('rotate', {_f(m.centre[0])}, {_f(m.centre[1])}, {_f(m.omega)})")
             else:
                 sc = tuple(names.index(x) for x in m.target_scale) if m.target_scale else None
                 motions.append(f"('servo', {_f(m.target_force)}, {_f(m.gain)}, {_f(m.v_max)}, {sc!r})")
@@ -208,13 +219,16 @@ def script(case, energy: str = "auto") -> str:
     L += [f"AXIAL = {axial!r}", f"SERIES_EVERY = {plan.series_every}", f"SNAPSHOT_EVERY = {plan.snapshot_every}",
           f"SNAPSHOT_STEPS = frozenset({list(plan.snapshot_steps)!r})   # [output] snapshot_times as run steps", ""]
     has_servo = any(m.kind == "servo" for st in case.stages for m in st.walls.values())
-    L.append(CONTROL)
-    L.append(SERVO if has_servo else NO_SERVO)
+    L.append(control_text(boxes))
+    L.append(BOX_MOTIONS if boxes else SERVO if has_servo else NO_SERVO)
     grav = "gravity=(0.0, -G_ACC, 0.0), " if "gravity" in e else ""
+    # a box turning about its own position moves no bound's reference point, so the collider's stride would not
+    # see it and would keep its old bound (a disc it sweeps into is missed): with rotating walls it runs every step
+    stride = ", verletDist=0.0" if boxes and rotating_walls(case) else ""
     L += ["O.engines = [",
           "    ForceResetter(),",
-          "    InsertionSortCollider([Bo1_Sphere_Aabb(), Bo1_Wall_Aabb()]),",
-          "    InteractionLoop([Ig2_Sphere_Sphere_ScGeom(), Ig2_Wall_Sphere_ScGeom()],",
+          f"    InsertionSortCollider([Bo1_Sphere_Aabb(), Bo1_{'Box' if boxes else 'Wall'}_Aabb()]{stride}),",
+          f"    InteractionLoop([Ig2_Sphere_Sphere_ScGeom(), Ig2_{'Box' if boxes else 'Wall'}_Sphere_ScGeom()],",
           f"                    [{ip2}], [Law2_ScGeom_ViscElPhys_Basic()]),",
           "    PyRunner(command='control()', iterPeriod=1, initRun=True),   # after the forces of step n, before Newton (C11)",
           f"    NewtonIntegrator({grav}damping=0.0),   # damping 0: the default 0.2 is not the model",

@@ -21,16 +21,23 @@ writes ``yade_done.txt``, one JSON line with what it knows: final iteration and 
 and snapshots written, stage ends, the energy mode; the reader checks the CSVs against it.
 """
 
-CONTROL = r'''
+
+# The script's run-time text in pieces: a case whose walls are utils.wall planes gets exactly today's text
+# (``CONTROL``); box walls (adapters/yade_walls.py) swap in the pieces marked BOX below.
+_HEAD = r'''
 import csv as _csv
 import json as _json
 import time as _time
 OUT = {k: open('yade_%s.csv' % k, 'w', newline='') for k in ('series', 'snapshots', 'bodies', 'contacts', 'stages')}
 W = {k: _csv.writer(f, lineterminator='\n') for k, f in OUT.items()}
-W['series'].writerow(['iter', 't', 'stage'] + ['w%d_%s' % (k, c) for k in range(NW) for c in ('x', 'y', 'fx', 'fy')]
+'''
+
+_SERIES_HEADER = r'''W['series'].writerow(['iter', 't', 'stage'] + ['w%d_%s' % (k, c) for k in range(NW) for c in ('x', 'y', 'fx', 'fy')]
                      + ['n_contacts', 'e_kin_trans', 'e_kin_rot', 'e_spring_n', 'e_spring_t', 'w_gravity', 'w_walls',
                         'd_dashpot', 'd_slip', 'd_break'])
-W['snapshots'].writerow(['snapshot', 'iter', 't', 'stage', 'label'])
+'''
+
+_A = r'''W['snapshots'].writerow(['snapshot', 'iter', 't', 'stage', 'label'])
 W['bodies'].writerow(['snapshot', 'id', 'x', 'y', 'r', 'vx_half', 'vy_half', 'wz_half', 'fx', 'fy', 'tz', 'mass',
                       'inertia', 'theta'])
 W['contacts'].writerow(['snapshot', 'id1', 'id2', 'nx', 'ny', 'pen', 'fnx', 'fny', 'fsx', 'fsy', 'visc_x', 'visc_y'])
@@ -55,7 +62,9 @@ def report_progress(done, it, met=None):
                                                '' if met is None else ' %d' % met), flush=True)
 
 
-def span(a, b):
+'''
+
+_SPAN = r'''def span(a, b):
     pa, pb = O.bodies[WALLS[a]].state.pos, O.bodies[WALLS[b]].state.pos
     n = WALL_NORMALS[a]
     return (pb[0] - pa[0]) * n[0] + (pb[1] - pa[1]) * n[1]
@@ -67,7 +76,9 @@ def wall_fn(k):
     return abs(f[0] * n[0] + f[1] * n[1])
 
 
-def discs():
+'''
+
+_B = r'''def discs():
     return [b for b in O.bodies if b.id >= NW]
 
 
@@ -148,7 +159,9 @@ def contact_terms(it):
     PREV.update(cur)
 
 
-def velocity_at(bid, c):
+'''
+
+_WALL_MOTION = r'''def velocity_at(bid, c):
     # whole-step velocity of body bid at step n at lever c (walls: the mean of their half-step velocities)
     if bid < NW:
         k = WALLS.index(bid)
@@ -187,7 +200,9 @@ def series_row(it):
     S['rows'] += 1
 
 
-def snapshot(it, label):
+'''
+
+_C = r'''def snapshot(it, label):
     k = S['snap']
     W['snapshots'].writerow([k, it, R(it * DT), STAGES[S['stage']]['name'], label])
     for b in discs():
@@ -304,6 +319,8 @@ def finish():
         f.write(_json.dumps(info, sort_keys=True) + '\n')
 '''
 
+CONTROL = _HEAD + _SERIES_HEADER + _A + _SPAN + _B + _WALL_MOTION + _C
+
 
 SERVO = r'''
 def target(m):
@@ -334,3 +351,205 @@ def apply_motions(st):
         body = O.bodies[WALLS[k]]
         body.state.vel = Vector3(0, 0, 0) if m[0] == 'fixed' else Vector3(m[1], m[2], 0)
 '''
+
+
+
+# ----------------------------------------------------------------------------- BOX walls (adapters/yade_walls.py)
+# Placed before the walls are made (the wall lines call set_rotation): a wall's point (a plane's point, a segment's
+# first end A) and normal follow its box's position and orientation; each half step's motion is the velocity
+# field u + omega x (X - C), FIELD (n+1/2) and FIELD_PREV (n-1/2), tuples (ux, uy, omega, cx, cy).
+BOX_HELPERS = r'''
+def wall_point(k):
+    s = O.bodies[WALLS[k]].state
+    return s.pos - s.ori * Vector3(BOX[k][5], 0.0, 0.0)
+
+
+def wall_normal(k):
+    n = O.bodies[WALLS[k]].state.ori * Vector3(0.0, BOX[k][4], 0.0)
+    return (n[0], n[1])
+
+
+def set_rotation(k, w, c, turn):
+    # wall k turns by `turn` (omega dt) about c in this step: P(n+1) = c + R (P(n) - c), vel = omega x (P(n+1) - c),
+    # pos = P(n+1) - vel dt: Newton (pos += vel dt, ori turned by angVel dt about pos) lands on P(n+1), and the
+    # law then sees vel + angVel x (X - pos) = omega x (X - c) at every point X of the wall
+    s = O.bodies[WALLS[k]].state
+    x, y = s.pos[0], s.pos[1]
+    if turn != 0.0:
+        co, si = math.cos(turn), math.sin(turn)
+        dx, dy = x - c[0], y - c[1]
+        x, y = c[0] + (co * dx - si * dy), c[1] + (si * dx + co * dy)
+    v = Vector3(-w * (y - c[1]), w * (x - c[0]), 0.0)
+    s.vel = v
+    s.angVel = Vector3(0.0, 0.0, w)
+    if turn != 0.0:
+        s.pos = Vector3(x - v[0] * DT, y - v[1] * DT, 0.0)
+
+
+def wall_columns():
+    out = []
+    for k in range(NW):
+        out += ['w%d_%s' % (k, c) for c in ('x', 'y', 'fx', 'fy')]
+        if ROT_CENTRE[k] is not None:
+            out += ['w%d_angle' % k, 'w%d_torque' % k]
+    return out
+'''
+
+_SERIES_HEADER_BOX = r'''W['series'].writerow(['iter', 't', 'stage'] + wall_columns()
+                     + ['n_contacts', 'e_kin_trans', 'e_kin_rot', 'e_spring_n', 'e_spring_t', 'w_gravity', 'w_walls',
+                        'd_dashpot', 'd_slip', 'd_break'])
+ANGLE = [0.0] * NW     # each wall's rotation since the run's start
+WSNAP = [None] * NW    # each wall's position, force and torque (about its position) at F(n), before it moves
+'''
+
+_SPAN_BOX = r'''def span(a, b):
+    pa, pb = wall_point(a), wall_point(b)
+    n = wall_normal(a)
+    return (pb[0] - pa[0]) * n[0] + (pb[1] - pa[1]) * n[1]
+
+
+def wall_fn(k):
+    f = O.forces.f(WALLS[k])
+    n = wall_normal(k)
+    return abs(f[0] * n[0] + f[1] * n[1])
+
+
+'''
+
+_WALL_MOTION_BOX = r'''def field_at(fl, x, y):
+    return fl[0] - fl[2] * (y - fl[4]), fl[1] + fl[2] * (x - fl[3]), fl[2]
+
+
+def velocity_at(bid, c):
+    # whole-step velocity at step n of body bid at lever c: a wall's is the mean of its two half-step fields at
+    # the contact point (its position at F(n) plus c)
+    if bid < NW:
+        k = WALLS.index(bid)
+        p = WSNAP[k][0]
+        a, b = field_at(FIELD_PREV[k], p[0] + c[0], p[1] + c[1]), field_at(FIELD[k], p[0] + c[0], p[1] + c[1])
+        return Vector3(0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1]), 0.0), 0.5 * (a[2] + b[2])
+    vx, vy, w = whole(O.bodies[bid])
+    return Vector3(vx - w * c[1], vy + w * c[0], 0.0), w
+
+
+def torque_about(k, c):
+    # the torque of the discs' forces on wall k about c (O.forces.t is about the body's position)
+    p, f, t = WSNAP[k]
+    return t[2] + (p[0] - c[0]) * f[1] - (p[1] - c[1]) * f[0]
+
+
+def power(k, fl):
+    # sum over wall k's contacts of F . (u + omega x (X - C)) = F . u + omega T_C
+    f = WSNAP[k][1]
+    return f[0] * fl[0] + f[1] * fl[1] + (fl[2] * torque_about(k, (fl[3], fl[4])) if fl[2] != 0.0 else 0.0)
+
+
+def book_step(it):
+    # the power of step n with the wall fields of n-1/2 and n+1/2 (their mean: v(n)); half of it at the first step
+    h = 0.5 * DT if it == 0 else DT
+    for k in range(NW):
+        ACC['w_walls'] -= h * 0.5 * (power(k, FIELD_PREV[k]) + power(k, FIELD[k]))
+    if FULL:
+        for id1, id2, share, c1, c2, mr in SHARES:
+            v1, w1 = velocity_at(id1, c1)
+            v2, w2 = velocity_at(id2, c2)
+            ACC['d_dashpot'] -= h * share.dot(v2 - v1)
+            ACC['d_slip'] -= h * mr[2] * (w1 - w2)
+    for k in range(NW):
+        FIELD_PREV[k] = FIELD[k]
+
+
+def series_row(it):
+    et, er = kinetic()
+    nc, en, es = springs()
+    row = [it, R(it * DT), STAGES[S['stage']]['name']]
+    for k in range(NW):
+        b = O.bodies[WALLS[k]]
+        p, f = wall_point(k), O.forces.f(WALLS[k])
+        row += [R(p[0]), R(p[1]), R(f[0]), R(f[1])]
+        if ROT_CENTRE[k] is not None:
+            c, t, q = ROT_CENTRE[k], O.forces.t(WALLS[k]), b.state.pos
+            row += [R(ANGLE[k]), R(t[2] + (q[0] - c[0]) * f[1] - (q[1] - c[1]) * f[0])]
+    ww, dd = half_turn() if it > 0 else (0.0, 0.0)     # at t = 0 no half step lies before the row
+    rr = rolling_half() if FULL and it > 0 else 0.0
+    diss = [R(ACC['d_dashpot'] + dd), R(ACC['d_slip'] + rr), R(ACC['d_break'])] if FULL else ['nan'] * 3
+    W['series'].writerow(row + [nc, R(et), R(er), R(en), R(es), R(gravity_work()), R(ACC['w_walls'] + ww)] + diss)
+    S['rows'] += 1
+
+
+def rolling_half():
+    # as the reference reads its account (effects/rolling_resistance.py energy): the rolling moments' power over the
+    # half step n-1/2 -> n, not yet booked (book_step books step n after the row): -dt/2 M . (w1 - w2) at v(n)
+    p = 0.0
+    for id1, id2, share, c1, c2, mr in SHARES:
+        if mr[2] != 0.0:
+            p += mr[2] * (velocity_at(id1, c1)[1] - velocity_at(id2, c2)[1])
+    return -0.5 * DT * p
+
+
+def half_turn():
+    # as the reference reads its account (engine.Simulation.energies): a rotating wall's work, and its dashpots'
+    # share of it, over the half step n-1/2 -> n, not yet booked: -dt/2 omega T_C (T_C of the forces F(n) on it)
+    ww = dd = 0.0
+    for k in range(NW):
+        fl = FIELD[k]
+        if fl[2] == 0.0:
+            continue
+        b = O.bodies[WALLS[k]]
+        c, f, t, q = (fl[3], fl[4]), O.forces.f(WALLS[k]), O.forces.t(WALLS[k]), b.state.pos
+        ww -= 0.5 * DT * fl[2] * (t[2] + (q[0] - c[0]) * f[1] - (q[1] - c[1]) * f[0])
+        if FULL:
+            for id1, id2, share, c1, c2, mr in SHARES:
+                if id1 == WALLS[k]:        # the dashpot force on the wall is -share, at the contact point q + c1
+                    dd += 0.5 * DT * fl[2] * ((q[0] + c1[0] - c[0]) * share[1] - (q[1] + c1[1] - c[1]) * share[0])
+    return ww, dd
+
+
+'''
+
+BOX_MOTIONS = r'''
+def target(m):
+    t = m[1]
+    if m[4] is not None:
+        a, b, c, d = m[4]
+        t *= span(a, b) / span(c, d)
+    return t
+
+
+def apply_motions(st):
+    # every wall's half-step field from F(n) first (a turn moves a wall's point, which span reads), then set
+    for k in range(NW):
+        b = WALLS[k]
+        WSNAP[k] = (Vector3(O.bodies[b].state.pos), O.forces.f(b), O.forces.t(b))
+    new = []
+    for k, m in enumerate(st['motions']):
+        if m[0] == 'fixed':
+            new.append((0.0, 0.0, 0.0, 0.0, 0.0))
+        elif m[0] == 'velocity':
+            new.append((m[1], m[2], 0.0, 0.0, 0.0))
+        elif m[0] == 'rotate':
+            new.append((0.0, 0.0, m[3], m[1], m[2]))
+        else:                                  # servo, C11: v = G (F_target - |F.n|), clipped, along the normal
+            n = wall_normal(k)
+            v = m[2] * (target(m) - wall_fn(k))
+            v = max(-m[3], min(m[3], v))
+            new.append((v * n[0], v * n[1], 0.0, 0.0, 0.0))
+    for k, fl in enumerate(new):
+        FIELD[k] = fl
+        if st['motions'][k][0] == 'rotate':
+            ROT_CENTRE[k] = (fl[3], fl[4])
+            set_rotation(k, fl[2], ROT_CENTRE[k], fl[2] * DT)
+            ANGLE[k] += fl[2] * DT
+        else:
+            s = O.bodies[WALLS[k]].state
+            s.vel = Vector3(fl[0], fl[1], 0.0)
+            s.angVel = Vector3(0.0, 0.0, 0.0)
+'''
+
+
+def control_text(boxes: bool = False) -> str:
+    """The run-time text: ``CONTROL`` for utils.wall walls; with ``boxes`` the BOX pieces (the caller adds
+    ``BOX_HELPERS`` before the walls and ``BOX_MOTIONS`` instead of ``SERVO`` / ``NO_SERVO``)."""
+    if not boxes:
+        return CONTROL
+    return _HEAD + _SERIES_HEADER_BOX + _A + _SPAN_BOX + _B + _WALL_MOTION_BOX + _C

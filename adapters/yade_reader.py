@@ -39,9 +39,20 @@ SOURCE = ("computed by the generated YADE script every step (adapters/yade_contr
           "dissipation as Law2_ScGeom_ViscElPhys_Basic computes the forces")
 
 
-def series_columns(nw: int) -> list[str]:
-    return (["iter", "t", "stage"] + [f"w{k}_{c}" for k in range(nw) for c in ("x", "y", "fx", "fy")]
-            + ["n_contacts"] + ENERGY_RAW)
+def series_columns(nw: int, rotating=()) -> list[str]:
+    """The script's series header; a wall whose index is in ``rotating`` also has its angle and torque."""
+    cols = ["iter", "t", "stage"]
+    for k in range(nw):
+        cols += [f"w{k}_{c}" for c in ("x", "y", "fx", "fy")] + ([f"w{k}_angle", f"w{k}_torque"] if k in rotating
+                                                                   else [])
+    return cols + ["n_contacts"] + ENERGY_RAW
+
+
+def rotating_indices(case) -> tuple[int, ...]:
+    """The indices of the walls that rotate in the case's stages (``reference_dem.stages.rotating_walls``)."""
+    from reference_dem.stages import rotating_walls
+    rot = rotating_walls(case)
+    return tuple(k for k, w in enumerate(case.walls) if w.name in rot)
 
 
 def read_done(engine_dir: Path) -> dict:
@@ -263,7 +274,7 @@ def read_yade(case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
     # meta.stages; a stage that timed out with on_timeout = 'fail' fails the run here (EngineFailedError)
     stages = stage_reports(case, ends)
     light = DISSIPATION if done["energy"] == "light" else ()
-    ser = read_table(path["series"], series_columns(nw), text=("stage",), may_be_nan=light)
+    ser = read_table(path["series"], series_columns(nw, rotating_indices(case)), text=("stage",), may_be_nan=light)
     check_series(path["series"], ser, case, done, ends)
     snaps = read_table(path["snapshots"], SNAPSHOT_COLUMNS, text=("stage", "label"))
     bodies = read_table(path["bodies"], BODY_COLUMNS)
@@ -277,7 +288,9 @@ def read_yade(case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
 def write_run(case, out_dir, meta, ser, snaps, bodies, cons, err, stages, energy) -> dict:
     """The checked native tables as the common result files; finish('complete')."""
     from reference_dem.results import RunWriter
+    from reference_dem.walls import wall_table
     nw = len(case.walls)
+    rot = rotating_indices(case)
     g = case.param("gravity", "g") if case.has("gravity") else 0.0
     dt = case.dt
     names = [w.name for w in case.walls]
@@ -288,13 +301,19 @@ def write_run(case, out_dir, meta, ser, snaps, bodies, cons, err, stages, energy
                        ("thickness", case.thickness), ("density", case.density),            # bare meta too)
                        ("walls", [{"name": w.name, "point": w.point, "normal": w.normal} for w in case.walls])):
         meta.setdefault(key, value)
-    writer = RunWriter(out_dir, {k: v for k, v in meta.items() if k != "status"}, case_text, names)
+    if rot or any(w.shape == "segment" for w in case.walls):     # what resultfiles reads the series columns from
+        meta["walls"] = [dict(wall_table(w), **({"rotates": True} if k in rot else {}))
+                         for k, w in enumerate(case.walls)]
+    writer = RunWriter(out_dir, {k: v for k, v in meta.items() if k != "status"}, case_text, names,
+                       rotating=tuple(names[k] for k in rot))
     nan = float("nan")
     for k, r in enumerate(ser.itertuples(index=False)):
         rec = r._asdict()
         row = [int(rec["iter"]), float(rec["t"]), rec["stage"]]
         for w in range(nw):
             row += [rec[f"w{w}_x"], rec[f"w{w}_y"], rec[f"w{w}_fx"], rec[f"w{w}_fy"]]
+            if w in rot:
+                row += [rec[f"w{w}_angle"], rec[f"w{w}_torque"]]
         writer.series(row + [int(rec["n_contacts"])] + [rec[c] for c in ENERGY_RAW] + [float(err[k])])
     groups_b = dict(tuple(bodies.groupby("snapshot")))
     groups_c = dict(tuple(cons.groupby("snapshot"))) if len(cons) else {}

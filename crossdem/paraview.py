@@ -21,13 +21,15 @@ its own two points), cell data: ``i``, ``j`` (j < 0: wall -j-1), ``fn``, ``ft``,
 0), ``overlap``, ``sliding`` (1 where the case has coulomb and |ft| > 0 with |ft| >= (tan(phi) fn + C)
 (1 - 1e-9), walls with wall_phi_deg and wall_cohesion; else 0; from the stored total ft, so a sticking
 contact whose tangential dashpot pushes |ft| over the cap reads as sliding). A disc-disc line joins
-the two centres; a disc-wall line runs from the centre to the foot of the contact on the wall line,
-centre + (r - overlap) n.
+the two centres; a disc-wall line runs from the centre to the contact point on the wall,
+centre + (r - overlap) n (n the contact's own normal: on a segment's end point where it touches one).
 walls (one VTK_LINE per wall of meta.walls), cell data ``force`` (fx, fy, 0: of the discs on the wall,
-series.csv) and ``name_index`` (the order of meta.walls, named in a comment of the .pvd): the
-segment of the wall line (point from series.csv, normal from meta.walls) spanning the discs'
-extent projected on it. The series row is the one at the snapshot's step, else the nearest (field
-data ``series_step`` says which).
+series.csv) and ``name_index`` (the order of meta.walls, named in a comment of the .pvd): for a plane
+the segment of the wall line (point from series.csv, normal from meta.walls) spanning the discs'
+extent projected on it; for a segment wall the segment itself, from its first end point (series.csv)
+to its second, where ``adapters.external.walls_at`` puts it (turned by the row's ``wall_<w>_angle``
+since the first row, carried by the point). The series row is the one at the snapshot's step, else the
+nearest (field data ``series_step`` says which).
 """
 from __future__ import annotations
 
@@ -138,12 +140,16 @@ def _rows(particles, ids) -> np.ndarray:
     return rows
 
 
-def wall_segments(particles, walls: list, points: np.ndarray) -> np.ndarray:
-    """(w, 2, 2): each wall line (``points[k]``, normal of ``walls[k]``) over the discs' projected extent."""
+def wall_segments(particles, walls: list, points: np.ndarray, ends: dict | None = None) -> np.ndarray:
+    """(w, 2, 2): each plane's line (``points[k]``, normal of ``walls[k]``) over the discs' projected extent;
+    a segment (``walls[k]`` of shape 'segment') from ``points[k]`` to ``ends[k]``, its second end point."""
     xy = particles[["x", "y"]].to_numpy(float)
     r = particles["r"].to_numpy(float)
     seg = np.zeros((len(walls), 2, 2))
     for k, w in enumerate(walls):
+        if w.get("shape", "plane") == "segment":
+            seg[k] = [points[k], ends[k]]
+            continue
         d = np.array([-w["normal"][1], w["normal"][0]], dtype=float)
         s = (xy - points[k]) @ d
         lo, hi = (float(np.min(s - r)), float(np.max(s + r))) if len(s) else (0.0, 0.0)
@@ -207,6 +213,15 @@ def _series_row(series, step: int):
     return series.iloc[int(np.argmin(np.abs(steps - step)))]
 
 
+def _segment_ends(walls: list, srow, series) -> dict:
+    """Each segment wall's second end point at the series row ``srow`` (``adapters.external.walls_at``: turned
+    by its angle since the run's first row, carried by its point); {} for planes only."""
+    if not any(w.get("shape", "plane") == "segment" for w in walls):
+        return {}
+    from adapters.external import walls_at
+    return {k: e["end"] for k, e in enumerate(walls_at(walls, srow, series.iloc[0])) if "end" in e}
+
+
 def write_run(run_dir, allow_incomplete: bool = False) -> Written:
     """Write ``run_dir/vtk/*.vtu`` and ``run_dir/run.pvd`` (see the module docstring); stale files of
     earlier writes (and the legacy ``particles_*.vtk``/``contacts_*.vtk``) in vtk/ are removed."""
@@ -246,7 +261,8 @@ def write_run(run_dir, allow_incomplete: bool = False) -> Written:
         srow = _series_row(run.series, step)
         points = np.array([[srow[f"wall_{w}_x"], srow[f"wall_{w}_y"]] for w in names], dtype=float).reshape(-1, 2)
         wforce = np.array([[srow[f"wall_{w}_fx"], srow[f"wall_{w}_fy"]] for w in names], dtype=float).reshape(-1, 2)
-        wgrid = _grid(wall_segments(p, walls, points).reshape(-1, 2), VTK_LINE, 2, {},
+        ends = _segment_ends(walls, srow, run.series)
+        wgrid = _grid(wall_segments(p, walls, points, ends).reshape(-1, 2), VTK_LINE, 2, {},
                       {"force": wforce, "name_index": np.arange(len(walls), dtype=np.int32)},
                       {**field, "series_step": np.array([int(srow["step"])], dtype=np.int64)})
         for part, grid in zip(PARTS, (discs, contacts, wgrid)):

@@ -12,10 +12,15 @@ Order of one step (C10, C11): servo velocities from F(n) -> kick v(n+1/2) = v(n-
 -> drift x(n+1) -> walls move -> neighbour check -> forces F(n+1) at x(n+1) with v(n+1/2).
 The slots, in that order: ``constants``, ``kick_constants``; disc pass: ``pass_begin``,
 ``accel_y``, ``kick_power``, ``spin_power``, ``clear_disc``, ``pass_end``; walls: ``wall_work``,
-``clear_wall``; each contact (pairs, then walls): ``release`` (on separation), ``kinematics``,
-``normal_elastic``, ``normal_viscous``, ``normal_limit``, ``dissipative_share``,
+``rotation_work`` (rotating walls), ``clear_wall``; each contact (pairs, then walls): ``release``
+(on separation), ``kinematics``, ``normal_elastic``, ``normal_viscous``, ``normal_limit``, ``dissipative_share``,
 ``tangential_elastic``, ``slip_cap``, ``tangential_limit`` (wraps ``tangential_store`` and
 ``tangential_viscous``, the sticking code), ``apply`` (torques and shares on the bodies).
+
+Walls: a case with segment walls (``Plan.segments``) gets a wall loop that dispatches on the shape
+(``walls.segment_contact``) and the arrays ``SEGMENT_ARRAYS`` after the others; one with rotating walls
+(``Plan.rotating``) the wall's velocity at the contact point, the torques about the rotation centres and
+the rotation in the wall drift. A case with planes only gets the step of before, text and arithmetic.
 """
 from __future__ import annotations
 
@@ -26,7 +31,8 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from .conventions import HIST as CONVENTION_HIST, in_step as conventions_in_step, n_hist as conventions_n_hist
+from .conventions import HIST as CONVENTION_HIST, for_case as conventions_for_case, in_step as conventions_in_step
+from .conventions import n_hist as conventions_n_hist
 from .effects import ARRAYS, INDEX, MODULES, N_ACC, N_HIST, N_PARAMS, in_step
 from .effects.base import indent, line
 
@@ -36,11 +42,12 @@ globals().update(INDEX)          # assemble.P_KN etc., as the engine and the tes
 # fills a slot by defining a function of that name: slot(ctx) -> lines (tangential_limit wraps).
 SLOTS = ("constants", "kick_constants",                                        # run-time values
          "pass_begin", "accel_y", "kick_power", "spin_power", "clear_disc", "pass_end",  # disc pass: kick, drift
-         "wall_work", "clear_wall",                                              # walls move
+         "wall_work", "rotation_work", "clear_wall",                             # walls move
          "release", "kinematics", "normal_elastic", "normal_viscous", "normal_limit",  # each contact
          "dissipative_share", "tangential_elastic", "slip_cap", "tangential_limit", "tangential_store",
          "tangential_viscous", "apply")
-__all__ = ["SLOTS", "Plan", "plan", "stage_plans", "step_source", "compile_step", "kernel_cache_dir", "N_PARAMS",
+__all__ = ["SLOTS", "SEGMENT_ARRAYS", "Plan", "plan", "stage_plans", "step_source", "compile_step", "kernel_cache_dir",
+           "N_PARAMS",
            "N_ACC", "N_HIST", *INDEX]
 
 
@@ -51,6 +58,9 @@ class Plan:
     moving_walls: bool
     servo_walls: bool
     conventions: tuple = ()  # engine conventions the step reproduces (reference_dem.conventions); () = the model
+    segments: bool = False   # the case has segment walls: the wall loop dispatches on the shape (walls.py)
+    rotating: bool = False   # some wall rotates in some stage of the case: wall velocity at the contact point,
+    #                          wall torques about the rotation centres, the rotation in the wall drift
 
     def has(self, name: str) -> bool:
         return any(n == name for n, _ in self.active)
@@ -64,6 +74,7 @@ class Plan:
         for name, opts in self.active:
             out += MODULES[name].describe(dict(opts))
         return out + (["wall motion"] if self.moving_walls else []) + (["servo walls"] if self.servo_walls else []) \
+            + (["segment walls"] if self.segments else []) + (["rotating walls"] if self.rotating else []) \
             + [f"convention {c}" for c in self.conventions]
 
     def conv(self, name: str) -> bool:
@@ -94,12 +105,16 @@ class Plan:
 
 def plan(case, wall_motions=None, conventions=()) -> Plan:
     """The plan for a case; ``wall_motions`` (name -> WallMotion) is the stage's, default the case's;
-    ``conventions``: names of reference_dem.conventions the step reproduces (default none: the model)."""
+    ``conventions``: names of reference_dem.conventions the step reproduces (default none: the model); those
+    that do not apply to the case (``conventions.for_case``) are dropped."""
+    from .stages import rotating_walls
     motions = wall_motions if wall_motions is not None else {w.name: w.motion for w in case.walls}
     active = tuple((name, tuple(sorted(opts.items()))) for name, opts in in_step(case).items())
+    rotating = bool(rotating_walls(case)) or any(m.kind == "rotate" for m in motions.values())
     return Plan(active, moving_walls=any(m.kind != "fixed" for m in motions.values()),
                 servo_walls=any(m.kind == "servo" for m in motions.values()),
-                conventions=conventions_in_step(conventions))
+                conventions=conventions_in_step(conventions_for_case(conventions, case)),
+                segments=any(w.shape == "segment" for w in case.walls), rotating=rotating)
 
 
 class Ctx:
@@ -112,6 +127,7 @@ class Ctx:
         self.walls_tangential = pl.wall_tangential
         self.site_tangential = pl.wall_tangential if wall else pl.tangential
         self.conv = pl.conv
+        self.rotating = pl.rotating       # wall sites: rqx, rqy (contact point - rotation centre) in scope
 
     def has(self, name: str) -> bool:
         return self.plan.has(name)
@@ -196,12 +212,43 @@ def _pairs(pl: Plan) -> list[str]:
             *indent(body)]
 
 
+_PLANE = "delta = rad[i] - ((pos[i, 0] - wpoint[w, 0]) * wnormal[w, 0] + (pos[i, 1] - wpoint[w, 1]) * wnormal[w, 1])"
+
+
+def _wall_geometry(pl: Plan) -> list[str]:
+    """Overlap delta, contact normal nx, ny (disc -> wall) and, where walls rotate, the contact point qx, qy."""
+    if not pl.segments:
+        return [_PLANE, *_separation(pl, True), "nx = -wnormal[w, 0]", "ny = -wnormal[w, 1]"]
+    plane = [_PLANE, "nx = -wnormal[w, 0]", "ny = -wnormal[w, 1]"]
+    if pl.rotating:
+        plane += [line("qx = pos[i, 0] + (rad[i] - delta) * nx", "the contact point on the plane"),
+                  "qy = pos[i, 1] + (rad[i] - delta) * ny"]
+    return [line("if wshape[w] == 0:", "an infinite plane"), *indent(plane),
+            line("else:", "a segment: interior or end point (walls.segment_contact)"),
+            "    delta, nx, ny, qx, qy = segment_contact(pos[i, 0], pos[i, 1], rad[i], wpoint[w, 0], wpoint[w, 1],",
+            "                                            wend[w, 0], wend[w, 1])",
+            *_separation(pl, True)]
+
+
+def _wall_velocity(pl: Plan) -> list[str]:
+    if not pl.rotating:
+        return ["vrx = vel[i, 0] - wvel[w, 0]", "vry = vel[i, 1] - wvel[w, 1]"]
+    if pl.conv("wall_velocity_mid_overlap"):       # YADE's box contact point: the middle of the overlap
+        arm = [line("rqx = qx + 0.5 * delta * nx - wcentre[w, 0]", "convention: YADE's contact point, mid-overlap"),
+               "rqy = qy + 0.5 * delta * ny - wcentre[w, 1]"]
+    else:
+        arm = [line("rqx = qx - wcentre[w, 0]", "contact point from the rotation centre"), "rqy = qy - wcentre[w, 1]"]
+    return [*arm,
+            line("vrx = vel[i, 0] - (wvel[w, 0] - womega[w, 0] * rqy)", "v_w(Q) = v_w + omega x (Q - centre)"),
+            "vry = vel[i, 1] - (wvel[w, 1] + womega[w, 0] * rqx)"]
+
+
 def _walls(pl: Plan) -> list[str]:
-    body = ["delta = rad[i] - ((pos[i, 0] - wpoint[w, 0]) * wnormal[w, 0] + (pos[i, 1] - wpoint[w, 1]) * "
-            "wnormal[w, 1])", *_separation(pl, True),
-            "nx = -wnormal[w, 0]", "ny = -wnormal[w, 1]", "vrx = vel[i, 0] - wvel[w, 0]", "vry = vel[i, 1] - wvel[w, 1]",
+    body = [*_wall_geometry(pl), *_wall_velocity(pl),
             *_slot(pl, "kinematics", True), *_contact(pl, True),
             "force[i, 0] -= fx", "force[i, 1] -= fy", "wforce[w, 0] += fx", "wforce[w, 1] += fy",
+            *([line("wtorque[w] += rqx * fy - rqy * fx", "torque on the wall about its rotation centre")]
+              if pl.rotating else []),
             *_slot(pl, "apply", True)]
     return ["# disc-wall contacts, over the candidates within r + skin: i = disc, j = wall, n from the disc to the wall",
             "for c in range(wcount[0]):", "    i = np.uint64(wcand[c, 0])", "    w = np.uint64(wcand[c, 1])",
@@ -212,7 +259,9 @@ def _clear(pl: Plan) -> tuple[list[str], list[str]]:
     """F(n) is spent: the per-disc and per-wall arrays cleared for F(n+1)."""
     disc = ["force[i, 0] = 0.0", "force[i, 1] = 0.0"] + (["torque[i] = 0.0"] if pl.rotation else [])
     disc += _slot(pl, "clear_disc")
-    wall = ["for w in range(nw):", *indent(["wforce[w, 0] = 0.0", "wforce[w, 1] = 0.0", *_slot(pl, "clear_wall")])]
+    rot = ["wtorque[w] = 0.0"] if pl.rotating else []
+    wall = ["for w in range(nw):",
+            *indent(["wforce[w, 0] = 0.0", "wforce[w, 1] = 0.0", *rot, *_slot(pl, "clear_wall")])]
     return disc, wall
 
 
@@ -269,7 +318,39 @@ def _wall_drift(pl: Plan) -> list[str]:
         "wvel_prev[w, 0] = wvel[w, 0]", "wvel_prev[w, 1] = wvel[w, 1]",
         "wpoint[w, 0] += dt * wvel[w, 0]", "wpoint[w, 1] += dt * wvel[w, 1]",
         "ax = wpoint[w, 0] - wref[w, 0]", "ay = wpoint[w, 1] - wref[w, 1]",
-        "wmoved = max(wmoved, ax * ax + ay * ay)"])]
+        *(_segment_drift() if pl.segments else ["wmoved = max(wmoved, ax * ax + ay * ay)"])]), *_rotation(pl)]
+
+
+def _segment_drift() -> list[str]:
+    """A segment's second end point moves with the first; the largest displacement of its points is at an end."""
+    return ["wend[w, 0] += dt * wvel[w, 0]", "wend[w, 1] += dt * wvel[w, 1]",
+            "bx = wend[w, 0] - wendref[w, 0]", "by = wend[w, 1] - wendref[w, 1]",
+            "wmoved = max(wmoved, ax * ax + ay * ay, bx * bx + by * by)"]
+
+
+def _rotation(pl: Plan) -> list[str]:
+    """Rotating segments: the work of the torque T_w(n) omega(n) dt, then A, B and n turn by omega dt about the
+    centre."""
+    if not pl.rotating:
+        return []
+    return ["for s in range(rotors.shape[0]):", *indent([
+        "w = rotors[s]",
+        line("om = 0.5 * (womega[w, 0] + womega[w, 1])", "omega(n)"),
+        line("acc[A_WALLWORK] -= wtorque[w] * om * dt", "work of the wall: -(F_w . v_w(Q)) dt = -T_w omega dt"),
+        *_slot(pl, "rotation_work"),
+        "womega[w, 1] = womega[w, 0]",
+        line("dth = womega[w, 0] * dt", "omega(n+1/2) dt"),
+        "cs = np.cos(dth)", "sn = np.sin(dth)", "cx = wcentre[w, 0]", "cy = wcentre[w, 1]",
+        "ax = wpoint[w, 0] - cx", "ay = wpoint[w, 1] - cy",
+        "wpoint[w, 0] = cx + (cs * ax - sn * ay)", "wpoint[w, 1] = cy + (sn * ax + cs * ay)",
+        "bx = wend[w, 0] - cx", "by = wend[w, 1] - cy",
+        "wend[w, 0] = cx + (cs * bx - sn * by)", "wend[w, 1] = cy + (sn * bx + cs * by)",
+        "ax = wnormal[w, 0]", "ay = wnormal[w, 1]",
+        "wnormal[w, 0] = cs * ax - sn * ay", "wnormal[w, 1] = sn * ax + cs * ay",
+        "wangle[w] += dth",
+        "ax = wpoint[w, 0] - wref[w, 0]", "ay = wpoint[w, 1] - wref[w, 1]",
+        "bx = wend[w, 0] - wendref[w, 0]", "by = wend[w, 1] - wendref[w, 1]",
+        "wmoved = max(wmoved, ax * ax + ay * ay, bx * bx + by * by)"])]
 
 
 def _rebuild_test(pl: Plan) -> str:
@@ -298,10 +379,21 @@ def _convention_imports(pl: Plan) -> list[str]:
 _EXTRA = "".join(", " + a for a in ARRAYS)           # the effects' own arrays (effects.ARRAYS), always passed
 _SIGNATURE_FORCES = ("p, pos, vel, omega, force, torque, rad, start, nbr, pair_i, hist, wpoint, wnormal, wvel, "
                      "wforce, whist,\n           acc, fdamp, tdamp, wdamp, wcand, wcount" + _EXTRA)
+# the arrays of a step with segment walls (Simulation.SEGMENT_ARRAYS), after the others
+SEGMENT_ARRAYS = ("wend", "wshape", "wendref", "wcentre", "womega", "wtorque", "wtdamp", "wroll", "wangle", "rotors")
+_SEGMENT = ",\n           " + ", ".join(SEGMENT_ARRAYS)
 _SIGNATURE_CHUNK = ("nsteps, p, pos, vel, theta, omega, force, torque, rad, inv_m, inv_I,\n"
                     "              start, nbr, pair_i, hist, start2, nbr2, hist2, cell_head, cell_next, ref_pos, info,\n"
                     "              wpoint, wnormal, wvel, wvel_prev, wforce, whist, moving, servo, starget, sgain, "
                     "svmax, sscale, acc,\n              fdamp, tdamp, wdamp, wcand, wcount, wref" + _EXTRA)
+
+
+def _candidates(pl: Plan) -> list[str]:
+    if pl.segments:
+        return ["    build_segment_candidates(pos, rad, p[P_SKIN], wpoint, wnormal, wend, wshape, wref, wendref,",
+                "                             whist, wcand, wcount, p[P_KN], p[P_KT], acc)"]
+    return ["    build_wall_candidates(pos, rad, p[P_SKIN], wpoint, wnormal, wref, whist, wcand, wcount, p[P_KN],",
+            "                          p[P_KT], acc)"]
 
 
 def step_source(pl: Plan) -> str:
@@ -315,9 +407,7 @@ def step_source(pl: Plan) -> str:
             f"if {_rebuild_test(pl)}:",
             "    if not build_verlet(pos, rad, p[P_SKIN], start, nbr, pair_i, hist, start2, nbr2, hist2,",
             "                        cell_head, cell_next, ref_pos, info):",
-            "        return step",
-            "    build_wall_candidates(pos, rad, p[P_SKIN], wpoint, wnormal, wref, whist, wcand, wcount, p[P_KN],",
-            "                          p[P_KT], acc)",
+            "        return step", *_candidates(pl),
             "# forces F(n+1) at x(n+1) with v(n+1/2)", *forces_body]
     chunk = ["n = pos.shape[0]", "nw = wpoint.shape[0]", *consts, *_slot(pl, "kick_constants"),
              "half_skin = 0.5 * p[P_SKIN]", "info[INFO_STATUS] = STATUS_OK", "for step in range(nsteps):",
@@ -328,17 +418,18 @@ def step_source(pl: Plan) -> str:
             "from numba import njit",
             "from reference_dem.neighbours import build_verlet, build_wall_candidates, STATUS_OK, STATUS_NONFINITE, "
             "INFO_STATUS",
-            "from reference_dem.walls import span",
+            *(["from reference_dem.neighbours import build_segment_candidates"] if pl.segments else []),
+            "from reference_dem.walls import span" + (", segment_contact" if pl.segments else ""),
             *_imports(), *_convention_imports(pl), "", "",
             "# No fast-math: with fused multiply-adds (fastmath={\"contract\"}) the step is 15 % faster, but the",
             "# reference then rounds differently from LIGGGHTS and YADE, and the same-start comparison of a dense",
             "# packing drifts apart about 30 times faster (6.5e-8 m instead of 2.2e-9 m after 0.05 s at phi = 15 deg).",
             "@njit(cache=True, error_model=\"numpy\")",
-            f"def forces({_SIGNATURE_FORCES}):",
+            f"def forces({_SIGNATURE_FORCES}{_SEGMENT if pl.segments else ''}):",
             "    \"\"\"F(n+1) and torques at x(n+1) with v(n+1/2); wforce is the force of the discs on each wall.\"\"\"",
             *indent(forces), "", "",
             "@njit(cache=True, error_model=\"numpy\")",
-            f"def run_chunk({_SIGNATURE_CHUNK}):",
+            f"def run_chunk({_SIGNATURE_CHUNK}{_SEGMENT if pl.segments else ''}):",
             "    \"\"\"Advance up to nsteps steps. Returns the number of whole steps done; info[INFO_STATUS] says why "
             "it stopped.",
             "",

@@ -5,7 +5,7 @@ unphysical values raise ``CaseError`` naming the dotted key, the value and what 
 Names (case, branch, stage, wall) follow ``reference_dem.names``; values whose derived masses,
 inertias, kinetic energy or critical step are zero, infinite or NaN are refused
 (``reference_dem.estimate.check_scales``); the placement check is a cell grid (``packing``).
-Units are SI throughout. Geometry (walls as lines), interaction (``effects``) and motion (a
+Units are SI throughout. Geometry (walls: planes and segments, ``walls``), interaction (``effects``) and motion (a
 wall's ``motion``) are kept apart. Sign conventions: y points up, gravity acts along -y; a
 wall's ``normal`` is a unit vector pointing into the domain (towards the discs).
 """
@@ -25,19 +25,18 @@ from .effects import EFFECTS, Param
 from .errors import CaseError
 from .estimate import check_masses, check_scales
 from .names import check_name
-from .stages import Branch, Stage, WallMotion, parse_motion, parse_stages
+from .restart import (STATE_FORMAT, STATE_FORMATS, apply_state_walls, packing_state, read_state, state_history,
+                      state_keeps, state_of_case)
+from .stages import Branch, Stage, WallMotion, parse_stages
 from .tables import Table as _Table, check_number, unknown
+from .walls import Wall, parse_walls
+
+__all__ = ["Wall", "WallMotion", "Particles", "Effect", "Case", "COMPARE_DEFAULTS", "load_case", "case_from_dict",
+           "branch_case", "dump_toml", "parse_override", "apply_override", "STATE_FORMAT", "STATE_FORMATS",
+           "read_state", "state_history", "state_keeps", "state_of_case", "packing_state", "CaseError"]
 
 
 # ----------------------------------------------------------------------------- values
-@dataclass(frozen=True)
-class Wall:
-    name: str
-    point: tuple[float, float]
-    normal: tuple[float, float]
-    motion: WallMotion
-
-
 @dataclass(frozen=True)
 class Particles:
     x: np.ndarray
@@ -153,30 +152,6 @@ def _effects(t: _Table) -> dict[str, Effect]:
     if "normal_spring" not in out:
         raise CaseError("effects.normal_spring", None, "a normal_spring effect (every scene needs a contact law)")
     return out
-
-
-def _walls(items) -> tuple[Wall, ...]:
-    if not isinstance(items, list):
-        raise CaseError("walls", items, "an array of tables [[walls]]")
-    walls, names = [], set()
-    for k, item in enumerate(items):
-        t = _Table(item, f"walls[{k}]")
-        name = check_name("wall", t.key("name"), t.string("name"))
-        if name in names:
-            raise CaseError(t.key("name"), name, "a wall name not used before")
-        names.add(name)
-        point = t.vector("point")
-        normal = t.vector("normal")
-        norm = math.hypot(*normal)
-        if abs(norm - 1.0) > 1e-9:
-            raise CaseError(t.key("normal"), list(normal), "a unit vector (length 1) pointing into the domain")
-        walls.append((t, name, point, normal))
-    out = []
-    for t, name, point, normal in walls:      # names first, so that a servo's target_scale may name any wall
-        motion = parse_motion(t, names)
-        t.done()
-        out.append(Wall(name, point, normal, motion))
-    return tuple(out)
 
 
 def _particles(t: _Table, density: float, walls, base_dir: Path | None = None, thickness: float = 1.0) -> Particles:
@@ -340,7 +315,7 @@ def case_from_dict(data: dict, source: str = "", validate_branches: bool = True)
     mt = top.table("material")
     density = mt.number("density", lo=0.0, lo_open=True, unit="kg/m^3")
     mt.done()
-    walls = _walls(top.raw("walls", []))
+    walls = parse_walls(top.raw("walls", []))
     particles = _particles(top.table("particles"), density, walls, base_dir, thickness)
     effects = _effects(top.table("effects"))
     tt = top.table("time")
@@ -456,60 +431,7 @@ def _flatten(d: dict, prefix: str = "") -> dict:
     return out
 
 
-# ----------------------------------------------------------------------------- states and branches
-# crossdem-state-2: what crossdem-state-1 held (particles x, y, r and whole-step vx, vy, omega; walls name,
-# point, normal), plus, when the reference wrote it, a "history" table with all the reference needs to continue
-# exactly (reference_dem.engine, Simulation.state). A -1 file, or a -2 file without "history" (written from an
-# external engine's snapshot), is read as a state without history.
-STATE_FORMAT = "crossdem-state-2"
-STATE_FORMATS = ("crossdem-state-1", STATE_FORMAT)
-
-
-def state_of_case(case: Case) -> dict:
-    """The case's own initial particles and walls, in the state-file layout."""
-    p = case.particles
-    return {"format": STATE_FORMAT,
-            "particles": {c: getattr(p, c).tolist() for c in ("x", "y", "r", "vx", "vy", "omega")},
-            "walls": [{"name": w.name, "point": list(w.point), "normal": list(w.normal)} for w in case.walls]}
-
-
-def read_state(path, key: str = "particles.packing", base_dir: Path | None = None) -> dict:
-    """Read a state (packing) file written by a run: particles and wall positions."""
-    import json
-    pth = Path(path)
-    if base_dir is not None and not pth.is_absolute() and not pth.exists():
-        pth = base_dir / pth
-    try:
-        state = json.loads(pth.read_text())
-    except (OSError, ValueError) as e:
-        raise CaseError(key, str(path), f"a readable state file ({e})") from None
-    if state.get("format") not in STATE_FORMATS:
-        raise CaseError(key, str(path), "a state file of format " + " or ".join(f"'{f}'" for f in STATE_FORMATS))
-    return state
-
-
-def state_history(state: dict) -> dict | None:
-    """The contact history and integrator state of a state file (the reference's ``history`` table), or None:
-    a crossdem-state-1 file or one written from another engine's snapshot carries none."""
-    if state.get("format") == STATE_FORMAT and isinstance(state.get("history"), dict):
-        return state["history"]
-    return None
-
-
-def state_keeps(state: dict, column: str) -> bool:
-    """Whether a state holds the history column ``column`` (e.g. 'FN', 'FT') as its run's step kept it."""
-    hist = state_history(state)
-    return hist is not None and column in hist.get("kept", ())
-
-
-def packing_state(case: Case) -> dict | None:
-    """The state file a case's particles come from (``[particles] packing``), read again; None otherwise."""
-    gen = case.particles.generator
-    if gen is None or "packing" not in gen:
-        return None
-    return read_state(gen["packing"], base_dir=Path(case.source).parent if case.source else None)
-
-
+# ----------------------------------------------------------------------------- branches
 def branch_case(case: Case, branch: Branch, state: dict, state_path: str | None = None) -> Case:
     """The case a branch runs: the main case's tables, particles and walls from the state, the branch's
     overrides and stages. Errors name the branch."""
@@ -524,10 +446,7 @@ def branch_case(case: Case, branch: Branch, state: dict, state_path: str | None 
                                      for row in zip(*(state["particles"][c]
                                                       for c in ("x", "y", "r", "vx", "vy", "omega")))],
                             "overlap_tolerance": 0.49}
-    points = {w["name"]: w["point"] for w in state["walls"]}
-    for w in raw.get("walls", []):
-        if w.get("name") in points:
-            w["point"] = list(points[w["name"]])
+    apply_state_walls(raw.get("walls", []), state)
     raw["stages"] = copy.deepcopy(list(branch.stages)) if isinstance(branch.stages, tuple) else branch.stages
     for k, v in branch.overrides.items():
         apply_override(raw, k, v)

@@ -16,10 +16,11 @@ the run 'failed' (its first problem is the error). What it asks:
   and walls that exist;
 - finite: every value finite, except an energy column or theta that is NaN in every row (a term the
   engine does not give); NaN after finite values (a blow-up) and inf are problems;
-- bodies inside the domain's reach (``reach``): for each wall k (unit normal n_k into the domain),
+- bodies inside the domain's reach (``reach``): for each plane wall k (unit normal n_k into the domain),
   x . n_k >= min(min over the series of p_k . n_k, min over the initial bodies of x . n_k) - r_max - j_k,
   j_k the wall's largest move between two series rows; and inside the box of the initial bodies
-  (x +- r) and the wall points over the run, grown on every side by V T + g T^2 / 2 + 2 r_max, where
+  (x +- r) and the wall points over the run (a segment's, two-sided: +- its length), grown on every side
+  by V T + g T^2 / 2 + 2 r_max, where
   T is the run's duration, V = sqrt(2 E_in / m_min) + 2 v_wall,max, E_in = E_kin(0) + E_spring(0) +
   max(0, W_walls) + max(0, W_gravity) over the run (an unknown W_gravity: M g (H + g T^2 / 2), H the
   box's height; an unknown W_walls: only the 2 v_wall,max term);
@@ -301,6 +302,11 @@ def _reach(meta, ser, snaps, parts, problems, report) -> None:
     if pts.shape[1]:
         lo = np.minimum(lo, pts.reshape(-1, 2).min(axis=0))
         hi = np.maximum(hi, pts.reshape(-1, 2).max(axis=0))
+    for k, w in enumerate(meta.get("walls") or []):     # a segment lies within its length of its point A
+        if w.get("shape") == "segment":
+            length = math.hypot(w["end"][0] - w["point"][0], w["end"][1] - w["point"][1])
+            lo = np.minimum(lo, pts[:, k].min(axis=0) - length)
+            hi = np.maximum(hi, pts[:, k].max(axis=0) + length)
     dts = np.diff(t)
     v_wall = 0.0
     if pts.shape[1] and len(t) > 1:
@@ -329,6 +335,8 @@ def _reach(meta, ser, snaps, parts, problems, report) -> None:
     beyond = np.zeros(len(xy))
     which = np.full(len(xy), -1)
     for k in range(pts.shape[1]):
+        if walls[k].get("shape") == "segment":           # two-sided: discs on either side; the box bounds them
+            continue
         along = pts[:, k] @ nrm[k]
         jump = float(np.max(np.abs(np.diff(along)), initial=0.0))
         limit = min(float(along.min()), float((x0 @ nrm[k]).min())) - r_max - jump
@@ -395,6 +403,8 @@ def _energy(meta, ser, snaps, parts, cons, problems) -> dict:
     diss_known = [c for c in ("d_dashpot", "d_slip", "d_break") if known[c]]
     all_diss = len(diss_known) == 3 and spring_known and known["e_kin_rot"]
     d = sum((cols[c] for c in diss_known), zero)
+    if meta.get("start_step"):          # history = continue: the account runs on from the saved run's; from row 0
+        w, d = w - w[0], d - d[0]
     scale = np.maximum.accumulate(np.maximum.reduce([np.full(rows, abs(e0)), np.abs(e), np.abs(cols["w_gravity"]),
                                                      np.abs(cols["w_walls"]), np.abs(d)]))
     kn = _effect(meta, "normal_spring", "kn")

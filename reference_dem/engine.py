@@ -19,12 +19,14 @@ from . import runaway
 from . import effects
 from . import restart
 from .errors import EngineFailedError
-from .conventions import n_hist as conventions_n_hist, resolve as conventions_of
+from .conventions import book_motion_switch, for_case as conventions_for_case, n_hist as conventions_n_hist
+from .conventions import resolve as conventions_of
 from .stages import StageReport, run_stage
 from .neighbours import (INFO_NEED_CELLS, INFO_NEED_PAIRS, INFO_STATUS, STATUS_GROW, STATUS_NONFINITE,
-                         build_verlet, build_wall_candidates)
+                         build_segment_candidates, build_verlet, build_wall_candidates)
+from .stages import rotating_walls
 from .timestep import check_time_step
-from .walls import span
+from .walls import contact_normals, span, wall_arrays, wall_table
 
 
 @njit(cache=True)
@@ -69,7 +71,7 @@ class Simulation:
         ``continue`` continues its clock and account too (a restart), ``reset`` starts from the whole-step
         velocities with no history (``reference_dem.restart``). ``self.history``: what this run did."""
         self.case = case
-        self.conventions = conventions_of(conventions)   # engine conventions reproduced (default none: the model)
+        self.conventions = conventions_for_case(conventions_of(conventions), case)   # engine conventions (for_case)
         self.n_hist = conventions_n_hist(self.conventions)
         self.dt_crit = check_time_step(case, force_dt)
         p = case.particles
@@ -105,6 +107,7 @@ class Simulation:
         self.wcand = np.zeros((max(n * nw, 1), 2), dtype=np.int64)
         self.wcount = np.zeros(1, dtype=np.int64)
         self.wref = self.wpoint.copy()
+        self._wall_geometry()
         self._rebuild()
         self.step = 0
         self.t = 0.0
@@ -112,6 +115,7 @@ class Simulation:
         self.stage_name = ""
         self.set_wall_motions({w.name: w.motion for w in case.walls})
         self.wvel_prev[:] = self.wvel
+        self.womega[:, 1] = self.womega[:, 0]
         saved = restart.saved_history(self, history)      # sets self.history, self.history_source
         if saved is None:
             self._start_half_step()
@@ -125,6 +129,16 @@ class Simulation:
         self.e0 = self.energies()["e_total"] if self.history != "continue" else saved["account"]["e0"]
 
     # -------------------------------------------------------------- set-up
+    def _wall_geometry(self) -> None:
+        """Segment ends, shapes and the rotation arrays (``walls.wall_arrays``)."""
+        self.segments = any(w.shape == "segment" for w in self.case.walls)
+        self.rotating = rotating_walls(self.case)
+        for name, a in wall_arrays(self.case).items():
+            setattr(self, name, a)
+
+    def _segment_args(self) -> tuple:
+        return tuple(getattr(self, a) for a in asm.SEGMENT_ARRAYS) if self.plan.segments else ()
+
     def _params(self) -> np.ndarray:
         """The run-time values (P_<name>) that the case's effects declare; those of unlisted effects stay 0."""
         c = self.case
@@ -171,18 +185,31 @@ class Simulation:
                     f"{hi[0]:.3g}] x [{lo[1]:.3g}, {hi[1]:.3g}] m ({self.info[INFO_NEED_CELLS]} neighbour cells "
                     f"for {self.n} discs; the farthest is disc {far}): the run blew up")
             self._alloc_lists(pairs, cells, keep=True)
-        build_wall_candidates(self.pos, self.rad, self.case.skin, self.wpoint, self.wnormal, self.wref, self.whist,
-                              self.wcand, self.wcount, self.p[asm.P_KN], self.p[asm.P_KT], self.acc)
+        if self.segments:
+            build_segment_candidates(self.pos, self.rad, self.case.skin, self.wpoint, self.wnormal, self.wend,
+                                     self.wshape, self.wref, self.wendref, self.whist, self.wcand, self.wcount,
+                                     self.p[asm.P_KN], self.p[asm.P_KT], self.acc)
+        else:
+            build_wall_candidates(self.pos, self.rad, self.case.skin, self.wpoint, self.wnormal, self.wref,
+                                  self.whist, self.wcand, self.wcount, self.p[asm.P_KN], self.p[asm.P_KT], self.acc)
 
     def set_wall_motions(self, motions) -> None:
-        """Wall motions (name -> WallMotion, e.g. a stage's ``walls``) from now on: prescribed velocities set,
-        servo walls listed, the step re-assembled."""
+        """Wall motions (name -> WallMotion, e.g. a stage's ``walls``) from now on: velocities set, the step made."""
+        if "wall_work_at_switch" in self.conventions and hasattr(self, "moving"):   # not at the first call
+            book_motion_switch(self, motions)
         names = [w.name for w in self.case.walls]
-        moving, servo, target, gain, vmax, scale = [], [], [], [], [], []
+        moving, servo, target, gain, vmax, scale, rotors = [], [], [], [], [], [], []
         for k, name in enumerate(names):
             m = motions[name]
-            if m.kind == "fixed":
+            if m.kind == "rotate":
+                self.womega[k, 0] = m.omega
+            else:                                # at rest: a later rotation starts from omega(n-1/2) = 0
+                self.womega[k] = 0.0
+            if m.kind in ("fixed", "rotate"):
                 self.wvel[k] = 0.0
+                if m.kind == "rotate":
+                    rotors.append(k)
+                    self.wcentre[k] = m.centre
             elif m.kind == "velocity":
                 self.wvel[k] = m.velocity
                 moving.append(k)
@@ -194,6 +221,7 @@ class Simulation:
                 vmax.append(m.v_max)
                 scale.append([names.index(x) for x in m.target_scale] if m.target_scale else [-1, -1, -1, -1])
         self.moving = np.array(moving, dtype=np.int64)
+        self.rotors = np.array(rotors, dtype=np.int64)
         self.servo = np.array(servo, dtype=np.int64)
         self.starget = np.array(target, dtype=np.float64)
         self.sgain = np.array(gain, dtype=np.float64)
@@ -207,7 +235,7 @@ class Simulation:
         self.kernel.forces(self.p, self.pos, self.vel, self.omega, self.force, self.torque, self.rad, self.start,
                            self.nbr, self.pair_i, self.hist, self.wpoint, self.wnormal, self.wvel, self.wforce,
                            self.whist, self.acc, self.fdamp, self.tdamp, self.wdamp, self.wcand, self.wcount,
-                           *(getattr(self, name) for name in effects.ARRAYS))
+                           *(getattr(self, name) for name in effects.ARRAYS), *self._segment_args())
 
     def _start_half_step(self):
         """v(-dt/2) = v(0) - a(0) dt/2 with a(0) from F(x(0), v(0)); then F(0) is evaluated again at x(0)
@@ -231,15 +259,25 @@ class Simulation:
         restart.start_account(self)
 
     def _first_stage_velocities(self) -> bool:
-        """Convention start_stage_walls (YADE): the walls the first stage moves at a prescribed velocity move
-        in F(0) already (velocities set in wvel and wvel_prev); True if any wall's velocity changed."""
+        """Convention start_stage_walls (YADE): the first stage's velocity and rotating walls move in F(0) already,
+        the start's credit counts them (``moving``, ``rotors`` until the stage's own); True if any motion changed."""
         changed = False
+        moving, rotors = set(self.moving.tolist()), set(self.rotors.tolist())
         for k, w in enumerate(self.case.walls):
             m = self.case.stages[0].walls[w.name]
             if m.kind == "velocity" and tuple(self.wvel[k]) != tuple(m.velocity):
                 self.wvel[k] = m.velocity
                 self.wvel_prev[k] = m.velocity
+                moving.add(k)
                 changed = True
+            elif m.kind == "rotate" and (self.womega[k, 0] != m.omega or tuple(self.wcentre[k]) != tuple(m.centre)):
+                self.womega[k] = m.omega              # YADE's script: angVel and vel set before the first step
+                self.wcentre[k] = m.centre
+                rotors.add(k)
+                changed = True
+        if changed:
+            self.moving = np.array(sorted(moving), dtype=np.int64)
+            self.rotors = np.array(sorted(rotors), dtype=np.int64)
         return changed
 
     # -------------------------------------------------------------- stepping
@@ -250,7 +288,7 @@ class Simulation:
             self.cell_head, self.cell_next, self.ref_pos, self.info, self.wpoint, self.wnormal, self.wvel,
             self.wvel_prev, self.wforce, self.whist, self.moving, self.servo, self.starget, self.sgain,
             self.svmax, self.sscale, self.acc, self.fdamp, self.tdamp, self.wdamp, self.wcand, self.wcount,
-            self.wref, *(getattr(self, name) for name in effects.ARRAYS))
+            self.wref, *(getattr(self, name) for name in effects.ARRAYS), *self._segment_args())
 
     def advance(self, nsteps: int) -> None:
         """Advance nsteps steps (compiled); grows the lists if needed; raises EngineFailedError on blow-up."""
@@ -295,6 +333,11 @@ class Simulation:
             energy = getattr(effects.MODULES[name], "energy", None)
             if energy is not None:
                 energy(self, e)
+        if self.rotors.size:               # rotating walls: their work over the half step n-1/2 -> n, not yet booked
+            om = 0.5 * (self.womega[self.rotors, 0] + self.womega[self.rotors, 1])
+            e["w_walls"] -= 0.5 * c.dt * float(self.wtorque[self.rotors] @ om)
+            if pl.dashpots:
+                e["d_dashpot"] -= 0.5 * c.dt * float(self.wtdamp[self.rotors] @ om)
         e["e_total"] = et + er + en1 + en2 + ek1 + ek2
         e["n_contacts"] = n1 + n2
         if self.e0 is not None:
@@ -347,8 +390,9 @@ class Simulation:
         wsel = wh[:, asm.H_OUT_OV] > 0.0
         idx = np.nonzero(wsel)[0]
         wi, ww = idx // max(self.nw, 1), idx % max(self.nw, 1)
+        wnx, wny = contact_normals(self, wi, ww)     # the contact's own (at a segment's end point: not the wall's)
         return {"i": np.concatenate([i, wi]), "j": np.concatenate([j, -ww - 1]),
-                "nx": np.concatenate([nx, -self.wnormal[ww, 0]]), "ny": np.concatenate([ny, -self.wnormal[ww, 1]]),
+                "nx": np.concatenate([nx, wnx]), "ny": np.concatenate([ny, wny]),
                 "fn": np.concatenate([h[sel, asm.H_OUT_FN], wh[wsel, asm.H_OUT_FN]]),
                 "ft": np.concatenate([h[sel, asm.H_OUT_FT], wh[wsel, asm.H_OUT_FT]]),
                 "overlap": np.concatenate([h[sel, asm.H_OUT_OV], wh[wsel, asm.H_OUT_OV]])}
@@ -357,8 +401,10 @@ class Simulation:
         from .results import ENERGY_COLUMNS
         e = e or self.energies()
         row = [self.step, self.t, self.stage_name]
-        for k in range(self.nw):
+        for k, w in enumerate(self.case.walls):
             row += [self.wpoint[k, 0], self.wpoint[k, 1], self.wforce[k, 0], self.wforce[k, 1]]
+            if w.name in self.rotating:
+                row += [self.wangle[k], self.wtorque[k]]
         return row + [e["n_contacts"]] + [e[c] for c in ENERGY_COLUMNS]
 
     # -------------------------------------------------------------- stages
@@ -431,7 +477,8 @@ class Simulation:
                 "t": self.t,
                 "particles": {"x": self.pos[:, 0].tolist(), "y": self.pos[:, 1].tolist(), "r": self.rad.tolist(),
                               "vx": v[:, 0].tolist(), "vy": v[:, 1].tolist(), "omega": w.tolist()},
-                "walls": [{"name": wl.name, "point": self.wpoint[k].tolist(), "normal": self.wnormal[k].tolist()}
+                "walls": [dict(wall_table(wl, self.wpoint[k].tolist(), self.wend[k].tolist(), self.wnormal[k].tolist()),
+                               **({"angle": float(self.wangle[k])} if wl.name in self.rotating else {}))
                           for k, wl in enumerate(self.case.walls)],
                 "history": restart.history_table(self),
                 "note": "particles: whole-step velocities, what any engine starts from; history: the reference's "
@@ -478,7 +525,8 @@ def run_case(case, out_dir, command=None, force_dt: bool = False, progress=None,
         "command": command if command is not None else sys.argv,
         "dt": case.dt, "dt_crit": sim.dt_crit, "n_particles": sim.n, "thickness": case.thickness,
         "density": case.density,
-        "walls": [{"name": w.name, "point": w.point, "normal": w.normal} for w in case.walls],
+        "walls": [{"name": w.name, "point": w.point, "normal": w.normal} if w.shape == "plane" else
+                  dict(wall_table(w), **({"rotates": True} if w.name in sim.rotating else {})) for w in case.walls],
         "effects": {k: dict(v.params) for k, v in case.effects.items()},
         "velocity_convention": "whole-step",
         "specimen": dict(case.specimen) if case.specimen else None,
@@ -488,7 +536,7 @@ def run_case(case, out_dir, command=None, force_dt: bool = False, progress=None,
         **({"conventions": list(sim.conventions)} if sim.conventions else {}),   # engine conventions reproduced
     }
     writer = RunWriter(out_dir, meta, case_text if case_text is not None else _case_text(case), 
-                       [w.name for w in case.walls])
+                       [w.name for w in case.walls], sim.rotating)
     reports = []
     try:                                         # from the first row on: every exit finishes the run directory
         sim.record_series(writer)                # row 0 (stage ''), its account checked: a non-finite start fails

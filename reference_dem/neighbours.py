@@ -13,6 +13,7 @@ import numpy as np
 from numba import njit
 
 from .effects import A_BREAK, H_FN, H_FT, H_OUT_FN, H_OUT_FT, H_OUT_OV
+from .walls import segment_contact
 
 # info[] slots written by build_verlet
 INFO_STATUS, INFO_NEED_PAIRS, INFO_NEED_CELLS, INFO_BUILDS = 0, 1, 2, 3
@@ -151,3 +152,45 @@ def build_wall_candidates(pos, rad, skin, wpoint, wnormal, wref, whist, wcand, w
     for w in range(nw):
         wref[w, 0] = wpoint[w, 0]
         wref[w, 1] = wpoint[w, 1]
+
+
+@njit(cache=True, error_model="numpy")
+def _release(whist, h, kn, kt, acc):
+    """A disc-wall pair off the candidate list while its history says 'in contact': its spring energy is
+    booked as d_break and its history cleared."""
+    if kn > 0.0:
+        acc[A_BREAK] += 0.5 * whist[h, H_FN] * whist[h, H_FN] / kn
+    if kt > 0.0:
+        acc[A_BREAK] += 0.5 * whist[h, H_FT] * whist[h, H_FT] / kt
+    for c in (H_FN, H_FT, H_OUT_FN, H_OUT_FT, H_OUT_OV):
+        whist[h, c] = 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def build_segment_candidates(pos, rad, skin, wpoint, wnormal, wend, wshape, wref, wendref, whist, wcand, wcount, kn,
+                             kt, acc):
+    """``build_wall_candidates`` for a case with segment walls (wshape[w] = 1): a segment's candidates are the
+    discs closer than r_i + skin to the segment; both end points are the references of the rebuild test."""
+    nw = wpoint.shape[0]
+    m = 0
+    for i in range(pos.shape[0]):
+        for w in range(nw):
+            h = i * nw + w
+            if wshape[w] == 0:
+                near = ((pos[i, 0] - wpoint[w, 0]) * wnormal[w, 0] + (pos[i, 1] - wpoint[w, 1]) * wnormal[w, 1]
+                        < rad[i] + skin)
+            else:
+                near = segment_contact(pos[i, 0], pos[i, 1], rad[i], wpoint[w, 0], wpoint[w, 1], wend[w, 0],
+                                       wend[w, 1])[0] > -skin
+            if near:
+                wcand[m, 0] = i
+                wcand[m, 1] = w
+                m += 1
+            elif whist[h, H_OUT_OV] > 0.0:
+                _release(whist, h, kn, kt, acc)
+    wcount[0] = m
+    for w in range(nw):
+        wref[w, 0] = wpoint[w, 0]
+        wref[w, 1] = wpoint[w, 1]
+        wendref[w, 0] = wend[w, 0]
+        wendref[w, 1] = wend[w, 1]

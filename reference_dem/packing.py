@@ -167,11 +167,27 @@ def _first_overlap(keys, row, xs, ys, rs, ids, tol):
     return bi, bj, bov
 
 
+def _check_segment(x, y, r, w, tol: float) -> None:
+    """No disc overlapping the segment ``w`` by more than tol * its radius (walls.segment_contact)."""
+    from .walls import segment_contacts
+    delta = segment_contacts(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64),
+                             np.asarray(r, dtype=np.float64), *w.point, *w.end)[0]
+    over = np.nonzero(delta > tol * r)[0]
+    if over.size:
+        i = int(over[0])
+        raise CaseError(f"particles[{i}]", {"r": float(r[i]), "overlap": float(delta[i])},
+                        f"an overlap with wall '{w.name}' (a segment) of at most {tol:g} x radius "
+                        f"(particles.overlap_tolerance)")
+
+
 def check_placement(x, y, r, walls, tol: float, check_pairs: bool = True) -> None:
     """Discs inside every wall; no disc-disc or disc-wall overlap beyond tol * (smaller radius). The pair check
     sorts the discs by cells of 2 r_max (numpy) and compares neighbouring cells only (compiled): O(N) after the
     O(N log N) sort, about 1 s for 10^6 discs. CaseError names the first offending disc."""
     for w in walls:
+        if w.shape == "segment":            # two-sided: a disc may start on either side, within the tolerance
+            _check_segment(x, y, r, w, tol)
+            continue
         d = (x - w.point[0]) * w.normal[0] + (y - w.point[1]) * w.normal[1]
         outside = np.nonzero(d <= 0.0)[0]
         if outside.size:

@@ -30,11 +30,91 @@ skipped before they add anything, so the list's rebuild schedule does not change
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from . import conventions, effects
 from .errors import CaseError
+from .walls import wall_table
 
+# ----------------------------------------------------------------------------- state files
+# crossdem-state-2: what crossdem-state-1 held (particles x, y, r and whole-step vx, vy, omega; walls name,
+# point, normal), plus, when the reference wrote it, a "history" table with all the reference needs to continue
+# exactly (reference_dem.engine, Simulation.state). A -1 file, or a -2 file without "history" (written from an
+# external engine's snapshot), is read as a state without history. Each wall entry holds its "shape" (a file
+# without it: a plane), a segment's "end", and, for a wall that rotates, "angle" (rad since t = 0); a rotated
+# wall's point, end and normal are its present ones.
+STATE_FORMAT = "crossdem-state-2"
+STATE_FORMATS = ("crossdem-state-1", STATE_FORMAT)
+
+
+def state_of_case(case) -> dict:
+    """The case's own initial particles and walls, in the state-file layout."""
+    p = case.particles
+    return {"format": STATE_FORMAT,
+            "particles": {c: getattr(p, c).tolist() for c in ("x", "y", "r", "vx", "vy", "omega")},
+            "walls": [wall_table(w) for w in case.walls]}
+
+
+def read_state(path, key: str = "particles.packing", base_dir: Path | None = None) -> dict:
+    """Read a state (packing) file written by a run: particles and wall positions."""
+    import json
+    pth = Path(path)
+    if base_dir is not None and not pth.is_absolute() and not pth.exists():
+        pth = base_dir / pth
+    try:
+        state = json.loads(pth.read_text())
+    except (OSError, ValueError) as e:
+        raise CaseError(key, str(path), f"a readable state file ({e})") from None
+    if state.get("format") not in STATE_FORMATS:
+        raise CaseError(key, str(path), "a state file of format " + " or ".join(f"'{f}'" for f in STATE_FORMATS))
+    return state
+
+
+def state_history(state: dict) -> dict | None:
+    """The contact history and integrator state of a state file (the reference's ``history`` table), or None:
+    a crossdem-state-1 file or one written from another engine's snapshot carries none."""
+    if state.get("format") == STATE_FORMAT and isinstance(state.get("history"), dict):
+        return state["history"]
+    return None
+
+
+def state_keeps(state: dict, column: str) -> bool:
+    """Whether a state holds the history column ``column`` (e.g. 'FN', 'FT') as its run's step kept it."""
+    hist = state_history(state)
+    return hist is not None and column in hist.get("kept", ())
+
+
+def packing_state(case) -> dict | None:
+    """The state file a case's particles come from (``[particles] packing``), read again; None otherwise."""
+    gen = case.particles.generator
+    if gen is None or "packing" not in gen:
+        return None
+    return read_state(gen["packing"], base_dir=Path(case.source).parent if case.source else None)
+
+
+def apply_state_walls(raw_walls: list, state: dict) -> None:
+    """The walls of a raw case (its ``[[walls]]`` tables, changed in place) where the state has them: a plane's
+    point; a segment's ends and normal (a rotated segment has turned)."""
+    saved = {w["name"]: w for w in state["walls"]}
+    for w in raw_walls:
+        s = saved.get(w.get("name"))
+        if s is None:
+            continue
+        if w.get("shape", "plane") == "segment":
+            if "end" in s:
+                w["ends"] = [list(s["point"]), list(s["end"])]
+                w["normal"] = list(s["normal"])
+            elif "ends" in w:             # a state with the point only (an external engine's): the segment shifted
+                (ax, ay), (bx, by) = w["ends"]
+                dx, dy = s["point"][0] - ax, s["point"][1] - ay
+                w["ends"] = [list(s["point"]), [bx + dx, by + dy]]
+        else:
+            w["point"] = list(s["point"])
+
+
+# ----------------------------------------------------------------------------- history
 HISTORY_MODES = ("keep", "reset", "continue")
 # the hist columns by name, in index order (H_OUT_FN, H_OUT_FT, H_OUT_OV, H_FN, H_FT, ...), then the columns
 # some engine conventions add (reference_dem.conventions.HIST) in a run that has them
@@ -59,7 +139,6 @@ def check_history(case, history: str) -> None:
 def saved_history(sim, history: str) -> dict | None:
     """The state's history table if this run starts from it; sets ``sim.history`` (what the run does: None when
     it does not start from a state, 'reset' when the state carries no history) and ``sim.history_source``."""
-    from .case import packing_state, state_history
     check_history(sim.case, history)
     state = packing_state(sim.case)
     sim.history_source = str(sim.case.particles.generator["packing"]) if state is not None else None
@@ -109,10 +188,18 @@ def history_table(sim) -> dict:
                        "rows": sim.whist[wh].tolist()},
         "discs": {k: np.asarray(v, dtype=np.float64).tolist() for k, v in discs.items()},
         "walls": [{"name": name, "velocity": sim.wvel[k].tolist(), "velocity_prev": sim.wvel_prev[k].tolist(),
-                   "force": sim.wforce[k].tolist(), "damp": sim.wdamp[k].tolist()} for k, name in enumerate(names)],
+                   "force": sim.wforce[k].tolist(), "damp": sim.wdamp[k].tolist(),
+                   **(_rotation(sim, k) if name in sim.rotating else {})} for k, name in enumerate(names)],
         "account": {"acc": {a: float(sim.acc[effects.INDEX["A_" + a]]) for a in ACCUMULATORS},
                     "e0": sim.e0, "y0": sim.y0.tolist()},
     }
+
+
+def _rotation(sim, k: int) -> dict:
+    """A rotating wall's step state: omega(n+1/2), omega(n-1/2), the torque of F(n) about the centre and its
+    dashpot share (what the next step's wall work reads)."""
+    return {"omega": float(sim.womega[k, 0]), "omega_prev": float(sim.womega[k, 1]), "torque": float(sim.wtorque[k]),
+            "tdamp": float(sim.wtdamp[k]), "roll": float(sim.wroll[k])}
 
 
 def _columns(saved_cols, rows, width: int) -> np.ndarray:
@@ -176,6 +263,9 @@ def restore_physics(sim, hist: dict, source: str) -> None:
             k = names.index(w["name"])
             sim.wvel[k], sim.wvel_prev[k] = w["velocity"], w["velocity_prev"]
             sim.wforce[k], sim.wdamp[k] = w["force"], w["damp"]
+            if "omega" in w:
+                sim.womega[k] = w["omega"], w["omega_prev"]
+                sim.wtorque[k], sim.wtdamp[k], sim.wroll[k] = w["torque"], w["tdamp"], w.get("roll", 0.0)
 
 
 def start_account(sim) -> None:
@@ -189,6 +279,8 @@ def start_account(sim) -> None:
             acc = next(iter(effects.MODULES[name].SPEC.acc))
             sim.acc[effects.INDEX["A_" + acc]] += credit(sim, dt, g)
     sim.acc[effects.INDEX["A_WALLWORK"]] += 0.5 * dt * float(np.sum(sim.wforce[sim.moving] * sim.wvel[sim.moving]))
+    if sim.rotors.size:
+        sim.acc[effects.INDEX["A_WALLWORK"]] += 0.5 * dt * float(sim.wtorque[sim.rotors] @ sim.womega[sim.rotors, 0])
 
 
 def restore_clock(sim, hist: dict, source: str) -> None:
@@ -204,3 +296,7 @@ def restore_clock(sim, hist: dict, source: str) -> None:
         if "A_" + a in effects.INDEX:
             sim.acc[effects.INDEX["A_" + a]] = v
     sim.y0[:] = hist["account"]["y0"]
+    state = packing_state(sim.case)
+    angles = {w["name"]: w["angle"] for w in state["walls"] if "angle" in w} if state is not None else {}
+    for k, w in enumerate(sim.case.walls):
+        sim.wangle[k] = angles.get(w.name, 0.0)

@@ -83,8 +83,9 @@ def read_table(path, columns, text=(), label: str | None = None):
     return df
 
 
-def header_walls(run_dir) -> list[str]:
-    """The wall names of a series.csv's header (for a meta.json without 'walls')."""
+def header_walls(run_dir, suffix: str = "_x") -> list[str]:
+    """The wall names of a series.csv's header (for a meta.json without 'walls'; ``suffix = "_angle"``: the
+    rotating ones)."""
     from .results import result_path
     path = result_path(run_dir, "series.csv")
     try:
@@ -92,7 +93,7 @@ def header_walls(run_dir) -> list[str]:
             head = f.readline().rstrip("\r\n").split(",")
     except (OSError, EOFError, zlib.error, UnicodeDecodeError):
         return []
-    return [c[len("wall_"):-len("_x")] for c in head if c.startswith("wall_") and c.endswith("_x")]
+    return [c[len("wall_"):-len(suffix)] for c in head if c.startswith("wall_") and c.endswith(suffix)]
 
 
 def tables(meta: dict, run_dir=None) -> dict:
@@ -101,7 +102,9 @@ def tables(meta: dict, run_dir=None) -> dict:
     from .results import CONTACT_COLUMNS, PARTICLE_COLUMNS, SNAPSHOT_COLUMNS, series_columns
     walls = ([w["name"] for w in meta["walls"] or []] if "walls" in meta else
              header_walls(run_dir) if run_dir is not None else [])
-    return {"series": ("series.csv", series_columns(walls), TEXT_COLUMNS["series"]),
+    rotating = ([w["name"] for w in meta["walls"] or [] if w.get("rotates")] if "walls" in meta else
+                header_walls(run_dir, "_angle") if run_dir is not None else [])
+    return {"series": ("series.csv", series_columns(walls, rotating), TEXT_COLUMNS["series"]),
             "snapshots": ("snapshots.csv", SNAPSHOT_COLUMNS, TEXT_COLUMNS["snapshots"]),
             "particles": ("particles.csv", PARTICLE_COLUMNS, ()),
             "contacts": ("contacts.csv", CONTACT_COLUMNS, ())}

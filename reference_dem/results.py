@@ -6,7 +6,8 @@ Layout (see ARCHITECTURE.md for every column):
                     written only when ``completion.verify`` finds the files whole and sane, with the
                     manifest ``files`` (bytes, sha256 of each result file) that ``load_run`` checks.
     case.toml       the case as run (overrides applied)
-    series.csv      time series: walls (position, force of the discs on the wall), energies
+    series.csv      time series: walls (position, force of the discs on the wall; angle and torque of a
+                    rotating wall), energies
     snapshots.csv   index of snapshots (snapshot, step, t, stage, label)
     particles.csv   per snapshot: id, x, y, r, vx, vy, omega, theta
     contacts.csv    per snapshot: i, j (j < 0: wall -j-1), nx, ny, fn, ft, overlap
@@ -15,7 +16,8 @@ gzip-compressed as particles.csv.gz / contacts.csv.gz instead (the same CSV; ``z
 ``load_run`` reads either. Smaller runs keep the plain CSV.
 Sign conventions: n points from body i to body j; fn (along n) and ft (along t = n rotated
 +90 deg) are the force on body j, body i gets the opposite. For wall contacts i is the disc and
-n points from the disc towards the wall. Velocities are whole-step values.
+n points from the disc towards the wall (the contact's own normal: at a segment's end point it is not the
+wall's). Velocities are whole-step values.
 """
 from __future__ import annotations
 
@@ -71,17 +73,22 @@ def result_path(directory, name: str) -> Path:
     return gz if not path.exists() and gz.exists() else path
 
 
-def series_columns(wall_names) -> list[str]:
+def series_columns(wall_names, rotating=()) -> list[str]:
+    """The series header: per wall its point (a segment's first end point A) and the force of the discs on it;
+    a wall in ``rotating`` (``stages.rotating_walls``) also its angle since t = 0 and the torque of the discs'
+    forces about its rotation centre, right after its four columns."""
     cols = ["step", "t", "stage"]
     for w in wall_names:
         cols += [f"wall_{w}_x", f"wall_{w}_y", f"wall_{w}_fx", f"wall_{w}_fy"]
+        if w in rotating:
+            cols += [f"wall_{w}_angle", f"wall_{w}_torque"]
     return cols + ["n_contacts"] + ENERGY_COLUMNS
 
 
 class RunWriter:
     """Streams one run into ``out_dir``. Until ``finish('complete')`` the run reads as incomplete."""
 
-    def __init__(self, out_dir, meta: dict, case_text: str, wall_names):
+    def __init__(self, out_dir, meta: dict, case_text: str, wall_names, rotating=()):
         # Runs go through adapters.run_into (reference_dem.rundir): a fresh staging directory, swapped in whole
         # at the end. Called directly on an old run directory, that run goes: its meta first, then its files.
         self.dir = Path(out_dir)
@@ -101,7 +108,7 @@ class RunWriter:
         self._files, self._writers = {}, {}
         try:                              # (a full disk: no file left open; the caller marks the run failed)
             atomic_text(self.dir / "case.toml", case_text)
-            for key, cols in (("series", series_columns(wall_names)), ("snapshots", SNAPSHOT_COLUMNS),
+            for key, cols in (("series", series_columns(wall_names, rotating)), ("snapshots", SNAPSHOT_COLUMNS),
                               ("particles", PARTICLE_COLUMNS), ("contacts", CONTACT_COLUMNS)):
                 f = open(self.dir / f"{key}.csv", "w", newline="")
                 self._files[key] = f

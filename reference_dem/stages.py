@@ -4,7 +4,8 @@ A case runs its stages in order. A stage (``Stage``) has a ``duration`` (its lim
 stop criteria ``until`` (all must hold; ``STAGE_CRITERIA``) checked every ``check_every`` steps
 of the stage, ``on_timeout`` (criteria not met at the duration: ``warn``, recorded as
 ``criteria_met = false`` in ``meta.stages``, or ``fail`` the run naming the stage), ``save_state``
-and the wall motions in force (``WallMotion``, persisting into later stages). The case's
+and the wall motions in force (``WallMotion``: fixed, velocity, servo, or rotate for a segment; persisting
+into later stages; ``rotating_walls(case)`` names the walls that rotate in some stage). The case's
 ``[output]`` adds a series row every ``series_every`` steps and a snapshot every
 ``snapshot_every`` steps (both counted from step 0 of the run), or instead a snapshot at each of
 ``snapshot_times`` (s from the start of the run, each at its nearest step).
@@ -37,7 +38,7 @@ from .tables import Table, unknown
 # ----------------------------------------------------------------------------- values
 @dataclass(frozen=True)
 class WallMotion:
-    kind: str                                   # 'fixed' | 'velocity' | 'servo'
+    kind: str                                   # 'fixed' | 'velocity' | 'servo' | 'rotate'
     velocity: tuple[float, float] = (0.0, 0.0)  # m/s, for 'velocity'
     target_force: float = 0.0                   # N, for 'servo' (C11)
     gain: float = 0.0                           # m/(s N), for 'servo'
@@ -45,6 +46,8 @@ class WallMotion:
     # servo only: target = target_force * span(a, b) / span(c, d), spans between named walls
     # (C5: the top platen holds F_top = F_side * W / H so that sigma1 = sigma3)
     target_scale: tuple[str, str, str, str] | None = None
+    centre: tuple[float, float] = (0.0, 0.0)    # m, for 'rotate': the fixed centre of rotation
+    omega: float = 0.0                          # rad/s, for 'rotate' (counter-clockwise positive)
 
 
 @dataclass(frozen=True)
@@ -89,6 +92,7 @@ STAGE_OPTIONS = {
     "walls.velocity": "a wall moving at a prescribed velocity in the stage",
     "walls.servo": "a servo wall (C11) in the stage",
     "walls.servo.target_scale": "a servo target scaled by spans between walls (C5)",
+    "walls.rotate": "a segment rotating about a fixed centre at a prescribed angular velocity in the stage",
 }
 
 
@@ -97,12 +101,19 @@ STAGE_OPTIONS = {
 STAGE_KEYS = ("name", "duration", "until", "check_every", "save_state", "on_timeout", "walls")
 
 
-def parse_motion(t: Table, wall_names) -> WallMotion:
+def parse_motion(t: Table, wall_names, shape: str | None = None) -> WallMotion:
+    """A wall's motion table (``motion`` and its keys); ``shape``: the wall's (only a segment may rotate)."""
     kind = t.string("motion", "fixed", WALL_MOTIONS)
     if kind == "fixed":
         return WallMotion("fixed")
     if kind == "velocity":
         return WallMotion("velocity", velocity=t.vector("velocity"))
+    if kind == "rotate":
+        if shape is not None and shape != "segment":
+            raise CaseError(t.key("motion"), kind, "fixed, velocity or servo for an infinite plane (only a segment, "
+                            "shape = \"segment\", may rotate)")
+        return WallMotion("rotate", centre=t.vector("centre", [0.0, 0.0]),
+                          omega=t.number("omega", unit="rad/s (counter-clockwise positive)"))
     scale = t.raw("target_scale", None)
     bad = [x for x in scale if isinstance(x, str) and x not in wall_names] if isinstance(scale, list) else []
     if bad and len(scale) == 4:
@@ -124,6 +135,7 @@ def parse_stages(items, walls, dt) -> tuple[Stage, ...]:
     if not isinstance(items, list) or not items:
         raise CaseError("stages", items, "a non-empty array of tables [[stages]]")
     names = {w.name for w in walls}
+    shapes = {w.name: w.shape for w in walls}
     out = []
     current = {w.name: w.motion for w in walls}
     for k, item in enumerate(items):
@@ -162,13 +174,20 @@ def parse_stages(items, walls, dt) -> tuple[Stage, ...]:
                     wt.taken.add(wname)
                     raise CaseError(wt.key(wname), wt.data[wname], unknown("wall name", wname, sorted(names)))
                 mt = wt.table(wname)
-                current[wname] = parse_motion(mt, names)
+                current[wname] = parse_motion(mt, names, shapes[wname])
                 mt.done()
             wt.done()
         t.done()
         out.append(Stage(name, duration, MappingProxyType(until), check_every, MappingProxyType(dict(current)),
                          save_state, on_timeout))
     return tuple(out)
+
+
+def rotating_walls(case) -> tuple[str, ...]:
+    """The walls that rotate (motion 'rotate') in any of the case's stages, in the case's wall order (a branch
+    case is a case: its own stages)."""
+    rot = {name for st in case.stages for name, m in st.walls.items() if m.kind == "rotate"}
+    return tuple(w.name for w in case.walls if w.name in rot)
 
 
 # ----------------------------------------------------------------------------- options: honoured or refused

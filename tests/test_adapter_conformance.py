@@ -165,7 +165,7 @@ REFUSALS = {
                          {"reference": None, "yade": "tangential_spring without coulomb, with walls",
                           "liggghts": "tangential_spring without coulomb", "pymunk": None}),
     "tilted_wall": (_tilt, on_floor,
-                    {"reference": None, "yade": "axis-aligned", "liggghts": "axis-aligned", "pymunk": None}),
+                    {"reference": None, "yade": None, "liggghts": None, "pymunk": None}),
 }
 
 

@@ -18,7 +18,7 @@ import pytest
 from adapters import get_adapter
 from reference_dem.assemble import plan, step_source
 from reference_dem.case import case_from_dict, dump_toml, load_case
-from reference_dem.conventions import CONVENTIONS, of_engine, resolve
+from reference_dem.conventions import CONVENTIONS, of_engine, resolve, yade_plane_walls
 from reference_dem.engine import Simulation, run_protocol
 from reference_dem.errors import CaseError
 from reference_dem.results import load_run
@@ -67,9 +67,25 @@ def _wall_series(run, wall, axis):
 # ----------------------------------------------------------------------------- the registry and the option
 def test_registry_names_sources_engines_and_effects():
     assert set(of_engine("yade")) == {"start_stage_walls", "wall_onset_at_zero", "wall_lever_full_overlap",
-                                      "shear_rotation_first_order"}
+                                      "shear_rotation_first_order", "wall_velocity_mid_overlap",
+                                      "wall_work_at_switch"}
     assert of_engine("liggghts") == ("wall_onset_at_zero", "shear_projection")
     assert of_engine("reference") == ()
+    # each case gets those that are about it: utils.wall's lever only where every wall is an axis-aligned plane
+    # (YADE makes every wall a box otherwise), the mid-overlap contact point only where a wall rotates
+    assert of_engine("yade", case_from_dict(_oblique_wall())) == ("start_stage_walls", "wall_onset_at_zero",
+                                                                   "wall_lever_full_overlap", "wall_work_at_switch",
+                                                                   "shear_rotation_first_order")
+    assert of_engine("yade", case_from_dict(_turning_paddle())) == ("start_stage_walls", "wall_onset_at_zero",
+                                                                     "wall_velocity_mid_overlap",
+                                                                     "wall_work_at_switch",
+                                                                     "shear_rotation_first_order")
+    tilted = _oblique_wall()
+    tilted["walls"][0].update(normal=[-0.5, 0.75 ** 0.5], point=[0.0, -0.05])
+    assert "wall_lever_full_overlap" not in of_engine("yade", case_from_dict(tilted))
+    assert yade_plane_walls(case_from_dict(_oblique_wall())) and not yade_plane_walls(case_from_dict(tilted))
+    assert Simulation(case_from_dict(tilted), conventions="yade").conventions == of_engine("yade",
+                                                                                          case_from_dict(tilted))
     for name, c in CONVENTIONS.items():
         assert c.description and c.effect and c.engines, name
         assert any(ext in c.source for ext in (".cpp", ".h", ".py")), name     # the engine's file, by name
@@ -86,14 +102,15 @@ def test_option_resolves_engines_names_and_refuses_unknown_or_conflicting():
     assert "conventions" in get_adapter("reference").engine_options
 
 
-def test_default_step_is_the_model_and_each_convention_changes_only_its_lines():
-    c = case_from_dict(_oblique_wall())
+@pytest.mark.parametrize("scene", ["oblique_wall", "turning_paddle"])
+def test_default_step_is_the_model_and_each_convention_changes_only_its_lines(scene):
+    c = case_from_dict(_oblique_wall() if scene == "oblique_wall" else _turning_paddle())
     base = step_source(plan(c))
     assert "convention" not in base and "H_NXO" not in base
     for name in CONVENTIONS:
         src = step_source(plan(c, conventions=(name,)))
-        if CONVENTIONS[name].part == "start":
-            assert src == base, name                                   # the start-up only, not the step
+        if CONVENTIONS[name].part != "step" or not CONVENTIONS[name].applies_to(c):
+            assert src == base, name                # the start-up or the account only, or not about this case
         else:
             assert src != base and f"convention {name}" in src.splitlines()[1], name
             compile(src, name, "exec")
@@ -151,6 +168,28 @@ def test_start_stage_walls_reproduces_yade(tmp_path):
     assert p_r.vy[0] - p_y.vy[0] == pytest.approx(5.0 * 0.01 * 1e-4 / (2 * m), rel=1e-6)
 
 
+def test_wall_work_at_switch_books_the_old_motions_half_step():
+    """The platen stops after 10 steps: with wall_work_at_switch the account books -dt/2 F(n).u of the velocity
+    stage's last half step at the switch (YADE's book_step: the mean of the old and new half-step velocities), and
+    clears the platen's v(n-1/2); without it nothing (the model books the new motion's walls only)."""
+    from reference_dem.assemble import A_WALLWORK
+    d = _platen_scene()
+    d["stages"] = [{"name": "a", "duration": 0.001, "walls": {"top": {"motion": "velocity", "velocity": [0.0, -0.01]}}},
+                   {"name": "b", "duration": 0.001, "walls": {"top": {"motion": "fixed"}}}]
+    c = case_from_dict(d)
+    booked = {}
+    for conv in ((), ("wall_work_at_switch",)):
+        sim = Simulation(c, conventions=conv)
+        sim.begin_stage(c.stages[0])
+        sim.advance(10)
+        f, u, before = sim.wforce[1].copy(), sim.wvel_prev[1].copy(), sim.acc[A_WALLWORK]
+        sim.begin_stage(c.stages[1])
+        booked[conv] = (sim.acc[A_WALLWORK] - before, -0.5 * c.dt * float(f @ u), sim.wvel_prev[1].copy())
+    assert booked[()][0] == 0.0 and list(booked[()][2]) == [0.0, -0.01]
+    got, want, v = booked[("wall_work_at_switch",)]
+    assert abs(want) > 1e-8 and got == pytest.approx(want, rel=1e-12) and list(v) == [0.0, 0.0]
+
+
 # ----------------------------------------------------------------------------- 1. onset at zero overlap
 DT_EXACT = 2.0 ** -13                  # dyadic: every position of the approach is exact
 
@@ -206,6 +245,60 @@ def test_wall_lever_full_overlap_reproduces_yade(tmp_path):
     w_y, w_r, w_rc = (x.particles.omega.iloc[-1] for x in (y, r, rc))
     assert abs(w_r - w_y) > 1e-4 * abs(w_y)                             # the lever changes the spin visibly
     assert abs(w_r - w_y) == pytest.approx(abs(w_r - w_rc), rel=1e-5)
+
+
+# ----------------------------------------------------------------------------- 5. a rotating wall's contact point
+OMEGA_PADDLE = 2.0
+
+
+def _turning_paddle(stage_only=False):
+    """A disc (R 10 mm) resting 0.1 mm deep on a frictional segment (wall_phi 20 deg) that rotates at 2 rad/s
+    about its middle; ``stage_only``: the case's [[walls]] has it fixed and its only stage turns it."""
+    paddle = {"name": "paddle", "shape": "segment", "ends": [[-0.06, 0.0], [0.06, 0.0]]}
+    turn = {"motion": "rotate", "centre": [0.0, 0.0], "omega": OMEGA_PADDLE}
+    eff = {**CONTACT, "tangential_spring": {"kt": 5e3, "lever": "contact_point"},
+           "coulomb": {"phi_deg": 20.0, "wall_phi_deg": 20.0}}
+    d = case_dict("turning_paddle", [{"x": 0.02, "y": 0.0099, "r": 0.01}], eff,
+                  walls=[paddle if stage_only else {**paddle, **turn}], duration=0.004, dt=2e-5)
+    d["particles"]["overlap_tolerance"] = 0.05
+    if stage_only:
+        d["stages"][0]["walls"] = {"paddle": turn}
+    d["output"] = {"series_every": 1, "snapshot_every": 10}
+    return d
+
+
+def test_wall_velocity_mid_overlap_moves_the_wall_velocity_by_omega_half_overlap():
+    """At F(0) the wall's velocity at the middle of the overlap differs from that at Q by omega delta/2 along the
+    segment (the midpoint lies delta/2 beyond the wall's line), so the first tangential force differs by (Kt dt +
+    Ct) omega delta / 2, and the wall's torque about the centre also by delta/2 times its force along x."""
+    c = case_from_dict(_turning_paddle())
+    a, b = Simulation(c), Simulation(c, conventions=("wall_velocity_mid_overlap",))
+    assert a.conventions == () and b.conventions == ("wall_velocity_mid_overlap",)
+    for s in (a, b):                                   # the same disc state, a fresh contact: one evaluation
+        s.vel[:], s.omega[:], s.whist[:] = b.vel, b.omega, 0.0
+        s._forces()
+    delta, kt, ct, dt = 1e-4, 5e3, 5e-4 * 5e3, c.dt
+    assert abs(b.wforce[0, 0] - a.wforce[0, 0]) == pytest.approx((kt * dt + ct) * OMEGA_PADDLE * delta / 2,
+                                                                 rel=1e-9)          # 2.6e-4 N
+    assert b.wforce[0, 1] == a.wforce[0, 1]                          # the normal force: the same
+    assert b.wtorque[0] - a.wtorque[0] == pytest.approx(0.02 * (b.wforce[0, 1] - a.wforce[0, 1])
+                                                        + 0.5 * delta * b.wforce[0, 0], rel=1e-9)
+
+
+def test_start_stage_walls_pre_sets_a_first_stage_rotation():
+    """A paddle the [[walls]] hold fixed and the first stage turns: in start_stage_walls F(0) sees the wall's
+    velocity omega x (Q - C) at the disc (YADE's script sets angVel and vel before the first step), so the normal
+    dashpot adds Cn omega x_Q at step 0; the run's account starts with half of step 0, as YADE's."""
+    c = case_from_dict(_turning_paddle(stage_only=True))
+    a, b = Simulation(c), Simulation(c, conventions=("start_stage_walls",))
+    cn = 5e-4 * 1e4
+    assert a.womega[0, 0] == 0.0 and b.womega[0, 0] == b.womega[0, 1] == OMEGA_PADDLE
+    assert b.wforce[0, 1] - a.wforce[0, 1] == pytest.approx(-cn * OMEGA_PADDLE * 0.02, rel=1e-9)     # 0.2 N more
+    assert list(b.rotors) == [0] and np.array_equal(a.vel, b.vel) and np.array_equal(a.pos, b.pos)
+    # the account credits back half of step 0's wall work (YADE books half of its first step)
+    from reference_dem.assemble import A_WALLWORK
+    assert b.acc[A_WALLWORK] == pytest.approx(0.5 * c.dt * b.wtorque[0] * OMEGA_PADDLE, rel=1e-12)
+    assert a.acc[A_WALLWORK] == 0.0
 
 
 # ----------------------------------------------------------------------------- 3./4. turning the shear history

@@ -118,7 +118,7 @@ def test_check_with_an_engine_that_accepts_the_case_exits_0(capsys):
     assert main(["check", str(BIAXIAL), "--engine", "liggghts"]) == 0
 
 
-BAD_FOR_YADE = ["--set", "effects.coulomb.cohesion=1", "--set", "walls.left.normal=[0.6, 0.8]",
+BAD_FOR_YADE = ["--set", "effects.coulomb.cohesion=1", "--set", 'effects.normal_spring.tension="allow"',
                 "--set", 'effects.normal_spring.form="incremental"',
                 "--set", 'effects.tangential_spring.lever="radius"']
 
@@ -131,7 +131,7 @@ def test_check_with_an_engine_that_refuses_prints_every_reason_and_exits_2(capsy
     assert f"engine 'yade' refuses the case, {len(reasons)} reasons" in out
     for what, why in reasons:                      # one line each
         assert f"  {what}: {why}\n" in out
-    for word in ("normal_spring.form = incremental", "lever = radius", "coulomb.cohesion", "wall 'left'"):
+    for word in ("normal_spring.form = incremental", "lever = radius", "coulomb.cohesion", "tension = allow"):
         assert word in out
 
 

@@ -7,6 +7,7 @@ disc-disc and disc-wall contacts, sliding and sticking), the same box on LIGGGHT
 0.05 s compressions (a case with branches: three run directories).
 """
 import ast
+import json
 import os
 import shutil
 import subprocess
@@ -167,21 +168,36 @@ def check_run(run_dir: Path) -> dict:
         pair = cons.j.to_numpy() >= 0
         assert np.array_equal(ends[pair, 1, :2], xy.loc[cons.j[pair]].to_numpy())
         srow = run.series[run.series.step == snap.step].iloc[0]
+        drawn = w["points"].reshape(-1, 2, 3)[:, :, :2]
         for m in np.flatnonzero(~pair):                          # a wall line ends on the wall
-            wall = run.meta["walls"][-int(cons.j[m]) - 1]
+            k_w = -int(cons.j[m]) - 1
+            wall = run.meta["walls"][k_w]
             p = np.array([srow[f"wall_{wall['name']}_x"], srow[f"wall_{wall['name']}_y"]])
-            assert abs((ends[m, 1, :2] - p) @ np.asarray(wall["normal"])) < 1e-12 * R
-        # walls: one line per wall of meta.walls, on the wall line, the series' force
+            if wall.get("shape", "plane") == "segment":          # on the segment drawn (interior or end point)
+                assert distance_to_segment(ends[m, 1, :2], *drawn[k_w]) < 1e-12 * R
+            else:
+                assert abs((ends[m, 1, :2] - p) @ np.asarray(wall["normal"])) < 1e-12 * R
+        # walls: one line per wall of meta.walls, on the wall line (a segment: from its point, as long as it is),
+        # the series' force
         assert w["types"] == [paraview.VTK_LINE] * len(names)
         assert w["cell"]["name_index"].tolist() == list(range(len(names)))
         for k_w, (name, wall) in enumerate(zip(names, run.meta["walls"])):
             p = np.array([srow[f"wall_{name}_x"], srow[f"wall_{name}_y"]])
             assert w["cell"]["force"][k_w].tolist() == [srow[f"wall_{name}_fx"], srow[f"wall_{name}_fy"], 0.0]
-            seg = w["points"].reshape(-1, 2, 3)[k_w, :, :2]
-            assert np.allclose((seg - p) @ np.asarray(wall["normal"]), 0.0, atol=1e-15)
+            seg = drawn[k_w]
+            if wall.get("shape", "plane") == "segment":
+                length = np.linalg.norm(np.subtract(wall["end"], wall["point"]))
+                assert seg[0].tolist() == p.tolist() and abs(np.linalg.norm(seg[1] - seg[0]) - length) < 1e-15
+            else:
+                assert np.allclose((seg - p) @ np.asarray(wall["normal"]), 0.0, atol=1e-15)
             assert np.linalg.norm(seg[1] - seg[0]) > 0
         out[k] = got
     return out
+
+
+def distance_to_segment(q, a, b) -> float:
+    t = np.clip((q - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+    return float(np.linalg.norm(q - (a + t * (b - a))))
 
 
 # ----------------------------------------------------------------------------- the runs
@@ -329,3 +345,28 @@ def test_a_liggghts_run_gets_its_files_too(box_case, tmp_path):
     got = check_run(out)
     assert load_run(out).meta["engine"]["name"] == "liggghts"
     assert any((g["contacts"]["cell"]["j"] < 0).any() for g in got.values())
+
+
+def test_segment_walls_are_drawn_between_their_end_points_where_the_run_has_them(tmp_path):
+    """A paddle turning, then moving, a slider moving, then turning (tests/test_engine_state_walls.py's case):
+    at each stage's end the wall cells run from the point to the end of the reference's own state file (which
+    turns the segment step by step; the drawing turns it once by the series' angle: 1.1e-15 m measured)."""
+    from adapters import run_into
+    from reference_dem.case import load_case
+    from tests.test_engine_state_walls import CASE
+    path = tmp_path / "state_walls.toml"
+    path.write_text(CASE)
+    out = tmp_path / "run"
+    run_into("reference", load_case(path), out)
+    for name, stages in (("prepare", ("turn", "swap")), ("on", ("on",))):
+        paraview.write_run(out / name)
+        got = check_run(out / name)
+        run = load_run(out / name)
+        assert any((g["contacts"]["cell"]["j"] == -2).any() for g in got.values())    # a disc on the paddle
+        for stage in stages:
+            k = int(run.snapshots[run.snapshots.label == f"end of {stage}"].snapshot.iloc[-1])
+            walls = json.loads((out / name / f"state_{stage}.json").read_text())["walls"]
+            seg = got[k]["walls"]["points"].reshape(-1, 2, 3)[:, :, :2]
+            for k_w, wall in enumerate(walls):
+                if wall["shape"] == "segment":
+                    assert np.abs(seg[k_w] - [wall["point"], wall["end"]]).max() < 1e-14, (stage, wall["name"])

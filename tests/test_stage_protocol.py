@@ -87,7 +87,10 @@ def reference_run(tmp_path_factory):
 
 def test_the_scene_uses_every_stage_option():
     used = stage_options_used(_case(ALL_OPTIONS))
-    missing = set(STAGE_OPTIONS) - set(used) - {"on_timeout.fail", "walls.servo.target_scale", "snapshot_times"}
+    # walls.rotate needs a segment: its stage switches (rest -> rotate -> rest) run on every engine in
+    # tests/test_wall_geometry.py, test_yade_walls.py, test_liggghts_walls.py and test_rigid_walls.py
+    missing = set(STAGE_OPTIONS) - set(used) - {"on_timeout.fail", "walls.servo.target_scale", "snapshot_times",
+                                                "walls.rotate"}
     assert not missing
     assert "on_timeout.fail" in stage_options_used(_case(FAILING))
     assert "snapshot_times" in stage_options_used(_times_case())     # the alternative to snapshot_every

@@ -17,8 +17,9 @@ the LIGGGHTS-PUBLIC sources):
 | coulomb | `coefficientFriction` tan(phi) disc-disc, tan(wall_phi) disc-wall |
 | gravity | `fix gravity g vector 0 -1 0`, only if listed |
 | rolling_resistance (CDT) | `rolling_friction cdt`, `coefficientRollingFriction` mu_r disc-disc, wall_mu_r disc-wall (|Fn| = Kn delta, R_eff = R1 R2/(R1+R2), walls R - overlap/2) |
-| walls (axis-aligned lines) | STL meshes spanning the fixed box in strips, `fix mesh/surface/stress`, all in one `fix wall/gran` |
-| fixed / velocity walls | `fix move/mesh linear/variable`, velocities from index-style lists advanced by `next` per stage |
+| walls (planes at any angle, segments; walls.py) | STL strips along z: an axis-aligned plane spans the fixed box (today's meshes), a tilted plane is clipped to the box shrunk by its travel, a segment runs from end to end (a disc beyond an end touches the end edge at the end point); `fix mesh/surface/stress`, all in one `fix wall/gran` |
+| fixed / velocity walls | `fix move/mesh linear/variable` (a segment in any direction, a plane along its normal), velocities from index-style lists advanced by `next` per stage |
+| rotating segments | `fix move/mesh rotate/variable origin c axis 0 0 1 omega v_om` (omega from an index-style list per stage); reference point on the end farther from the centre (it turns with the mesh): A(t), the angle and the torque about the centre f_w[6] + (p_ref - c) x F from it |
 | servo wall (C11) | `fix mesh/surface/stress/servo`, axis = wall normal, target_val F_t, vel_max v_max, kp = G F_t / v_max (LIGGGHTS: v = vel_max kp (F_t - abs(F))/F_t) |
 | velocity / rest stage of a servo wall | the same servo with target 2^996 and kp = abs(v) / vel_max (exact); at rest kp 0 |
 | stages, stop criteria | generated from `reference_dem.stages.plan_stages`: `run N pre no post no` in chunks up to the next check, snapshot or series row; equal-style variables and `if ... jump`; `lig_stages.csv` logs each end (reason 1: criteria met); on_timeout = fail jumps past the later stages and the reader fails the run |
@@ -27,7 +28,8 @@ the LIGGGHTS-PUBLIC sources):
 Refused before any file is written: cohesion, incremental normal spring, tension 'allow' with a
 slip law, lever 'radius' with a tangential spring, a tangential spring without a slip law when
 the normal force can be clipped to zero (LIGGGHTS caps at mu abs(Fn) even for a huge mu),
-walls that are not axis-aligned or that move along themselves (meshes must stay inside the box),
+infinite planes that move along themselves (meshes must stay inside the box), a wall that rotates and translates
+(or is a servo), several rotation centres on one wall, a servo wall's velocity stage off its normal,
 a servo target that changes during the run (LIGGGHTS' gain is relative to the target), several
 servo v_max on one wall or a faster velocity stage (vel_max is read at set-up only), wall speeds
 of skin / (2 dt) or more.
@@ -59,8 +61,10 @@ from pathlib import Path
 
 from reference_dem.errors import CaseError, EngineMissingError
 
-from ..external import ExternalAdapter, Profile, off_axis
-from .deck import AXIS_ALIGNED, HUGE_TARGET, STRIP_DIAMETERS, deck, start_state
+from ..external import ExternalAdapter, Profile
+from . import walls as meshes
+from .deck import HUGE_TARGET, deck, start_state
+from .walls import STRIP_DIAMETERS
 from .reader import VERSION_PREFIX, read_liggghts
 
 __all__ = ["HUGE_TARGET", "STRIP_DIAMETERS", "LiggghtsAdapter", "LiggghtsProfile", "deck", "read_liggghts",
@@ -110,7 +114,8 @@ class LiggghtsAdapter(ExternalAdapter):
     unsupported_stage_options = {
         "walls.servo.target_scale": "LIGGGHTS' servo gain is relative to its target (v = vel_max kp (F_t - |F|)/F_t), "
                                     "so a target that changes during the run cannot keep the gain G of C11"}
-    wall_geometry = "axis-aligned lines (STL mesh strips spanning the box), moving along their normal only"
+    wall_geometry = ("planes at any angle (STL strips clipped to the box, moving along their normal) and segments "
+                     "(strips from end to end), fixed, moving in any direction, servo along the normal, rotating")
     engine_options = {**ExternalAdapter.engine_options, "np": "MPI ranks: mpirun -np N (default 1: serial)",
                       "hostfile": "an MPI hostfile (lines 'HOST slots=K'): mpirun --hostfile FILE -np N spreads the "
                                   "ranks over those machines (each needs liggghts at the same path)"}
@@ -157,7 +162,7 @@ class LiggghtsAdapter(ExternalAdapter):
         return super().run(case, out_dir, protocol=protocol, **options)
 
     def wall_refusals(self, case) -> list[tuple[str, str]]:
-        return off_axis(case.walls, AXIS_ALIGNED)
+        return meshes.refusals(case)
 
     def stage_refusals(self, case) -> list[tuple[str, str]]:
         """Wall motions LIGGGHTS' meshes cannot follow, every one of them (ExternalAdapter.check names all)."""
@@ -179,18 +184,7 @@ class LiggghtsAdapter(ExternalAdapter):
                                     "LIGGGHTS"))
         for st in case.stages:
             for w in case.walls:
-                m = st.walls[w.name]
-                if m.kind == "velocity":
-                    vx, vy = m.velocity
-                    along = vx * w.normal[0] + vy * w.normal[1]
-                    if abs(vx * w.normal[1] - vy * w.normal[0]) > 1e-12 * max(abs(along), 1e-300):
-                        out.append((f"wall '{w.name}' velocity {[vx, vy]}", "a mesh wall may only move along its "
-                                    "normal (its strips span the fixed box and would leave it)"))
-                    speed = abs(along)
-                elif m.kind == "servo":
-                    speed = m.v_max
-                else:
-                    speed = 0.0
+                speed = meshes.speed(w, st.walls[w.name])      # planes moving along themselves: wall_refusals
                 if speed >= vlim:
                     out.append((f"wall '{w.name}' speed {speed:g} m/s in stage '{st.name}'",
                                 f"LIGGGHTS needs wall speeds below skin/(2 dt) = {vlim:g} m/s (raise neighbours.skin)"))

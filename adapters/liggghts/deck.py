@@ -12,11 +12,11 @@ from ..external import PROGRESS_TAG, fmt as _f, wall_axis
 from . import energy
 from .schedule import criteria, snapshot_at
 from .strict import DONE_TAG
+from . import walls as meshes
 
 PROGRESS_LINES = 100           # progress lines per stage, about (crossdem's display; none is read back)
 
 HUGE_TARGET = 2.0 ** 996     # servo target of a wall moving at a prescribed speed (|F| is lost against it)
-STRIP_DIAMETERS = 3.0        # strip length in disc diameters (long triangles trip an assertion, see the notes)
 PARTICLE_DUMP = "id type x y vx vy omegaz fx fy tqz radius mass"     # the columns of lig_particles.dump
 
 
@@ -43,7 +43,7 @@ def contact_params(case):
 
 
 # ----------------------------------------------------------------------------- template
-def _box(case):
+def fixed_box(case):
     """The fixed box: discs and walls, plus on each side the distance the walls (or, where no wall
     faces that side, the free discs) can travel, plus a disc diameter."""
     p = case.particles
@@ -62,6 +62,8 @@ def _box(case):
         if sense > 0:                                     # the low-y side: a fall
             return 2.0 * speed0 * total_t + 0.5 * g * total_t ** 2
         return 2.0 * speed0 ** 2 / g                      # the high-y side: a rise
+    if not meshes.legacy(case):         # walls at any angle: discs may also slide along x under gravity
+        return meshes.box(case, lambda axis, sense: free(axis, sense) + (0.25 * g * total_t ** 2 if axis == 0 else 0.0))
     travel = 0.0
     for w in case.walls:
         d = 0.0
@@ -81,36 +83,6 @@ def _box(case):
     zh = 2.0 * rmax + case.skin                 # periodic z: no disc meets its own image
     return (min(xs) - margin(0, 1), max(xs) + margin(0, -1), min(ys) - margin(1, 1), max(ys) + margin(1, -1),
             -zh, zh)
-
-
-def _stl(wall, point, box, dmax: float) -> str:
-    """The wall line through point inside the box as strips of two triangles each, z in [-zh/2, zh/2]."""
-    xlo, xhi, ylo, yhi, zlo, zhi = box
-    axis, _ = mesh_axis(wall)
-    lo, hi = (ylo, yhi) if axis == 0 else (xlo, xhi)
-    eps = 1e-6 * (hi - lo)
-    lo, hi = lo + eps, hi - eps
-    n = max(2, int(math.ceil((hi - lo) / (STRIP_DIAMETERS * dmax))))
-    zh = 0.5 * zhi
-    c = float(point[axis])
-    L = [f"solid {wall.name}"]
-    nv = (1.0, 0.0, 0.0) if axis == 0 else (0.0, 1.0, 0.0)
-    for k in range(n):
-        s0 = lo + (hi - lo) * k / n
-        s1 = lo + (hi - lo) * (k + 1) / n
-        if axis == 0:
-            A, B, C, D = (c, s0, -zh), (c, s1, -zh), (c, s1, zh), (c, s0, zh)
-        else:
-            A, B, C, D = (s0, c, -zh), (s1, c, -zh), (s1, c, zh), (s0, c, zh)
-        for tri in ((A, B, C), (A, C, D)):
-            L.append(f"  facet normal {nv[0]!r} {nv[1]!r} {nv[2]!r}")
-            L.append("    outer loop")
-            for v in tri:
-                L.append(f"      vertex {_f(v[0])} {_f(v[1])} {_f(v[2])}")
-            L.append("    endloop")
-            L.append("  endfacet")
-    L.append(f"endsolid {wall.name}")
-    return "\n".join(L) + "\n"
 
 
 def _pairs(x, r):
@@ -180,21 +152,18 @@ def _setup_acceleration(case, x, v, w, wall_points):
             np.add.at(tq, i, -mr)
             np.add.at(tq, j, mr)
     for k, wl in enumerate(case.walls):
-        wn = np.asarray(wl.normal, float)
-        delta = r - ((x[:, 0] - wall_points[k][0]) * wn[0] + (x[:, 1] - wall_points[k][1]) * wn[1])
-        hit = delta > 0.0
-        nx, ny = -wn[0], -wn[1]
+        hit, dh, nx, ny = meshes.set_up_contacts(case, k, wl, x, r, wall_points[k])     # contact's own normal
         vn = v[hit, 0] * nx + v[hit, 1] * ny
-        fn = P["kn"] * delta[hit] + P["cn"] * vn
+        fn = P["kn"] * dh + P["cn"] * vn
         if P["clip"]:
             fn = np.maximum(fn, 0.0)
-        ci = r[hit] - 0.5 * delta[hit]
+        ci = r[hit] - 0.5 * dh
         ft = P["ct"] * (-v[hit, 0] * ny + v[hit, 1] * nx + w[hit] * ci)
         f[hit, 0] -= fn * nx - ft * ny
         f[hit, 1] -= fn * ny + ft * nx
         tq[hit] -= ci * ft
         if roll:      # walls: mu_r R Kn delta against the spin
-            tq[hit] -= roll["wall_mu_r"] * r[hit] * P["kn"] * delta[hit] * np.sign(w[hit])
+            tq[hit] -= roll["wall_mu_r"] * r[hit] * P["kn"] * dh * np.sign(w[hit])
     a = f / m[:, None]
     if case.has("gravity"):
         a[:, 1] -= case.param("gravity", "g")
@@ -234,7 +203,7 @@ def start_state(case):
 
 def _data(case, state) -> str:
     p = case.particles
-    box = _box(case)
+    box = fixed_box(case)
     x, v, w, _ = state
     rho_areal = case.density * case.thickness
     L = [f"crossdem discs of case '{case.name}' at t = -dt (C1: LIGGGHTS' 2D mass is pi r^2 density, "
@@ -251,7 +220,7 @@ def _data(case, state) -> str:
 
 def _wall_kinds_one(case, wall) -> str:
     kinds = {st.walls[wall.name].kind for st in case.stages}
-    return "servo" if "servo" in kinds else "moved" if "velocity" in kinds else "static"
+    return "servo" if "servo" in kinds else "moved" if kinds & {"velocity", "rotate"} else "static"
 
 
 def wall_kinds(case) -> list[str]:
@@ -314,7 +283,7 @@ def deck(case) -> dict[str, str]:
     """All input files of a case: {file name: text}. Deterministic; one block per listed effect."""
     e = case.effects
     p = case.particles
-    box = _box(case)
+    box = fixed_box(case)
     dmax = 2.0 * float(p.r.max())
     nw = len(case.walls)
     kinds = wall_kinds(case)
@@ -371,20 +340,28 @@ def deck(case) -> dict[str, str]:
     L += [f"pair_style gran {model} {opts}", "pair_coeff * *", ""]
 
     names = [w.name for w in case.walls]
+    legacy = meshes.legacy(case)
+    turning = [k for k, w in enumerate(case.walls) if meshes.rotating(case, w)]
     if nw:
-        L.append("# walls: axis-aligned lines as meshes spanning the box, in strips; force [1..3], point [7..9]")
+        L.append("# walls: axis-aligned lines as meshes spanning the box, in strips; force [1..3], point [7..9]" if legacy
+                 else "# walls: planes clipped to the box and segments as meshes, in strips (walls.py); force [1..3], "
+                      "torque [4..6] about the point [7..9]")
         for k, w in enumerate(case.walls):
-            files[f"wall_{k}_{w.name}.stl"] = _stl(w, points[k], box, dmax)
+            files[f"wall_{k}_{w.name}.stl"] = (meshes.spanning_stl(w, mesh_axis(w)[0], points[k], box, dmax) if legacy
+                                               else meshes.mesh_text(case, w, points[k], box, dmax))
             if kinds[k] == "servo":
                 L += _servo_definition(case, k, w)
             else:
+                ref = meshes.reference_point(case, w, points[k])
                 L.append(f"fix w{k} all mesh/surface/stress file wall_{k}_{w.name}.stl type 2 reference_point "
-                         f"{_f(points[k][0])} {_f(points[k][1])} 0.0"
+                         f"{_f(ref[0])} {_f(ref[1])} 0.0"
                          + ("   # one step back: it moves in the first step" if points[k] is not None
-                            and tuple(points[k]) != tuple(w.point) else ""))
+                            and tuple(points[k]) != tuple(w.point) else "")
+                         + ("   # its end farther from the centre: it turns with the mesh" if k in turning else ""))
         L.append(f"fix walls all wall/gran {model} mesh n_meshes {nw} meshes "
                  + " ".join(f"w{k}" for k in range(nw)) + f" {opts}")
-        moved = [k for k in range(nw) if kinds[k] == "moved"]
+        L += meshes.rotation_lines(case, turning)     # before any translation of the same mesh (none: check())
+        moved = [k for k in range(nw) if kinds[k] == "moved" and k not in turning]
         if moved:
             L.append("# prescribed wall velocities: one index-style list per wall, advanced by `next` at each stage")
             L.append("# (a redefined variable would move in LIGGGHTS' variable table under move/mesh); the first")
@@ -412,9 +389,10 @@ def deck(case) -> dict[str, str]:
           "# LIGGGHTS' step 1 is the case's step 0 (the run starts one step early, see discs.data)",
           "variable stepnow equal step-1"]
     for k, w in enumerate(case.walls):
-        L += [f"variable w{k}x equal f_w{k}[7]", f"variable w{k}y equal f_w{k}[8]",
-              f"variable w{k}fx equal f_w{k}[1]", f"variable w{k}fy equal f_w{k}[2]",
-              f"variable w{k}fn equal f_w{k}[1]*{_f(w.normal[0])}+f_w{k}[2]*{_f(w.normal[1])}"]
+        L += (meshes.output_lines(case, k, w) if k in turning else
+              [f"variable w{k}x equal f_w{k}[7]", f"variable w{k}y equal f_w{k}[8]",
+               f"variable w{k}fx equal f_w{k}[1]", f"variable w{k}fy equal f_w{k}[2]",
+               f"variable w{k}fn equal f_w{k}[1]*{_f(w.normal[0])}+f_w{k}[2]*{_f(w.normal[1])}"])
     servo_walls = [k for k in range(nw) if kinds[k] == "servo"]
     if servo_walls:
         L.append("# servo walls: mean point of the last two steps (their velocity in the step, for the reader)")
@@ -431,9 +409,8 @@ def deck(case) -> dict[str, str]:
              "variable ekr atom 0.0   # no tangential spring: no rotation in the model")
     L.append("compute cont all contact/atom")
     if nw:
-        L.append("variable wc atom " + "+".join(
-            f"(c_prop[1]-((x-f_w{k}[7])*{_f(w.normal[0])}+(y-f_w{k}[8])*{_f(w.normal[1])})>0)"
-            for k, w in enumerate(case.walls)))
+        wc_defs, wc_terms = meshes.contact_terms(case)
+        L += wc_defs + ["variable wc atom " + "+".join(wc_terms)]
     else:
         L.append("variable wc atom 0.0")
     L += ["variable my atom mass*y", "compute red all reduce sum v_ekt v_ekr c_cont v_wc v_my",
@@ -443,7 +420,7 @@ def deck(case) -> dict[str, str]:
           "thermo_style custom step atoms c_red[1] c_red[2] c_red[3] c_red[4]",
           "thermo_modify norm no lost error", f"thermo {max(case.series_every, 1000)}"]
     se, sn = case.series_every, case.snapshot_every
-    wall_cols = [f"w{k}_{c}" for k in range(nw) for c in ("x", "y", "fx", "fy")]
+    wall_cols = [f"w{k}_{c}" for k in range(nw) for c in ("x", "y", "fx", "fy")] + [f"w{k}_tq" for k in turning]
     L += ["compute pp all pair/gran/local id history delta"]
     if nw:
         L.append("compute pw all wall/gran/local id history delta")
@@ -451,7 +428,7 @@ def deck(case) -> dict[str, str]:
     e_defs, e_cmds = energy.deck_lines(case, every_step=(se == 1))
     L += e_defs
     row = ",".join(["${stepnow}"] + [f"${{w{k}{c}}}" for k in range(nw) for c in ("x", "y", "fx", "fy")]
-                   + ["${ncon}", "${ket}", "${ker}"] + e_row)
+                   + [f"${{w{k}tq}}" for k in turning] + ["${ncon}", "${ket}", "${ker}"] + e_row)
     title = ",".join(["step"] + wall_cols + ["n_contacts", "e_kin_trans", "e_kin_rot"] + e_title)
     series_cmds = [f"print '{row}' append lig_series.csv screen no"] + e_cmds     # one series row
     series_cmd = " ".join(f'"{c}"' for c in series_cmds)                          # (as the commands of an if)
@@ -495,7 +472,7 @@ def deck(case) -> dict[str, str]:
         L.append(f"variable stagek equal {k}")
         moved = [i for i in range(nw) if kinds[i] == "moved"]
         if moved:
-            L.append("next " + " ".join(f"w{i}vxl w{i}vyl" for i in moved))
+            L.append("next " + " ".join(f"w{i}oml" if i in turning else f"w{i}vxl w{i}vyl" for i in moved))
         L += _motion_commands(case, st.walls, kinds, first=(k == 0)) + energy.stage_lines(case, st)
         L.append("variable s0 equal ${stepnow}")
         if case.specimen:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import walls as meshes
 from .strict import check_frames, read_dump
 
 PAIR_DUMP = "lig_epairs.dump"       # c_pp: tag_i tag_j shear(3) delta at every series row
@@ -49,12 +50,23 @@ def deck_lines(case, every_step: bool) -> tuple[list[str], list[str]]:
         L.append("fix ewin3 all ave/time 1 1 1 " + " ".join(f"f_w{k}[7] f_w{k}[8]" for k in range(nw))
                  + " ave window 3")
         terms = []
+        turning = [k for k, w in enumerate(case.walls) if meshes.rotating(case, w)]
         for k in range(nw):
+            if k in turning:        # a rotating wall's work is its torque's (below): its point turns with it
+                continue
             fx, fy, ax, ay = (f"f_ewin[{4 * k + i}]" for i in (1, 2, 3, 4))
             bx, by = f"f_ewin3[{2 * k + 1}]", f"f_ewin3[{2 * k + 2}]"
             terms.append(f"v_em{k}*((2*{fx}-f_w{k}[1])*(f_w{k}[7]-3*{bx}+2*{ax})"
                          f"+(2*{fy}-f_w{k}[2])*(f_w{k}[8]-3*{by}+2*{ay}))")
-        L += [f"variable dwall equal -0.5*({'+'.join(terms)})",
+        dwall = f"-0.5*({'+'.join(terms)})" if terms else "0.0"
+        if turning:
+            # -T_c(n) omega(n) dt: the torque about the centre of the previous step (window of 2) and the whole-step
+            # omega (the mean of the two steps' omega around it), the reference's -(F.v_w(Q)) summed over contacts
+            L.append("fix erot all ave/time 1 1 1 " + " ".join(f"v_w{k}tq v_w{k}om" for k in turning)
+                     + " ave window 2")
+            rot = [f"v_em{k}*(2*f_erot[{2 * j + 1}]-v_w{k}tq)*f_erot[{2 * j + 2}]" for j, k in enumerate(turning)]
+            dwall += f"-{case.dt!r}*({'+'.join(rot)})"
+        L += [f"variable dwall equal {dwall}",
               "fix esum all ave/time 1 1 1 v_dwall ave running",
               "# the running mean over the steps 0..step of LIGGGHTS (sampled from its step 0 on) times their count",
               "variable wwork equal f_esum*(step+1)"] + stage_lines(case, case.stages[0])
@@ -86,8 +98,10 @@ def stage_lines(case, stage) -> list[str]:
 def start_credit(case, ser: dict) -> float:
     """The reference's start credit (``Simulation._start_half_step``): the first step books F_w(0) over a whole
     step with the walls' own velocity; only its half after t = 0 belongs to the run."""
-    return sum(0.5 * case.dt * (ser[f"w{k}_fx"][0] * w.motion.velocity[0] + ser[f"w{k}_fy"][0] * w.motion.velocity[1])
-               for k, w in enumerate(case.walls) if w.motion.kind == "velocity")
+    return (sum(0.5 * case.dt * (ser[f"w{k}_fx"][0] * w.motion.velocity[0] + ser[f"w{k}_fy"][0] * w.motion.velocity[1])
+                for k, w in enumerate(case.walls) if w.motion.kind == "velocity")
+            + sum(0.5 * case.dt * ser[f"w{k}_tq"][0] * w.motion.omega
+                  for k, w in enumerate(case.walls) if w.motion.kind == "rotate" and meshes.rotating(case, w)))
 
 
 def _by_step(path, steps):
@@ -127,8 +141,9 @@ def spring_energies(case, engine_dir, steps, P) -> tuple[np.ndarray, np.ndarray]
     return en, et
 
 
-def account(case, engine_dir, ser: dict, P) -> tuple[dict, dict]:
-    """({column: array over the series rows}, meta['energy']) from the series columns ``ser`` (name -> array)."""
+def account(case, engine_dir, ser: dict, P, w_extra=None) -> tuple[dict, dict]:
+    """({column: array over the series rows}, meta['energy']) from the series columns ``ser`` (name -> array);
+    ``w_extra``: wall work the reference adds when it reads the account (rotating walls' last half step)."""
     steps = ser["step"].astype(np.int64)
     e_n, e_t = spring_energies(case, engine_dir, steps, P)
     g = case.param("gravity", "g") if case.has("gravity") else 0.0
@@ -136,6 +151,8 @@ def account(case, engine_dir, ser: dict, P) -> tuple[dict, dict]:
     cols = {"e_kin_trans": ser["e_kin_trans"], "e_kin_rot": ser["e_kin_rot"], "e_spring_n": e_n, "e_spring_t": e_t,
             "w_gravity": g * (ser["sum_my"][0] - ser["sum_my"]),
             "w_walls": ser["w_walls_cum"] - ser["w_walls_cum"][0] + start_credit(case, ser)}
+    if w_extra is not None:
+        cols["w_walls"] = cols["w_walls"] + w_extra
     n = len(steps)
     cols["d_dashpot"] = np.full(n, nan if case.has("dashpots") else 0.0)
     cols["d_slip"] = np.full(n, nan if case.has("coulomb") or case.has("rolling_resistance") else 0.0)

@@ -12,8 +12,9 @@ from reference_dem.results import ENERGY_COLUMNS
 from reference_dem.stages import plan_stages, stage_reports
 
 from . import strict
-from .deck import PARTICLE_DUMP, contact_params, wall_kinds
+from .deck import PARTICLE_DUMP, contact_params, fixed_box, wall_kinds
 from .energy import account
+from . import walls as meshes
 
 SLIP_TOL = 1e-12             # |kt shear| >= cap (1 - SLIP_TOL): the contact slid in its last step
 VERSION_PREFIX = "LIGGGHTS (Version"
@@ -36,6 +37,7 @@ def _contact_force(P, delta, vn, vt, shear_t, shear_mag, mu, tangential):
 def read_liggghts(case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
     """Convert LIGGGHTS' native output into the common result format (reference_dem.results)."""
     from reference_dem.results import RunWriter
+    from reference_dem.walls import wall_table
     d = Path(engine_dir)
     plans = plan_stages(case)
     n = case.particles.n
@@ -54,6 +56,8 @@ def read_liggghts(case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
     ser = {c: rows[:, i] for i, c in enumerate(cols)}
     need = ["step", "n_contacts", "e_kin_trans", "e_kin_rot", "sum_my", "w_walls_cum"]
     need += [f"w{k}_{c}" for k in range(len(case.walls)) for c in ("x", "y", "fx", "fy")]
+    turning = [k for k, w in enumerate(case.walls) if meshes.rotating(case, w)]
+    need += [f"w{k}_tq" for k in turning]
     missing = [c for c in need if c not in ser]
     if missing:
         raise ResultError(f"{d / 'lig_series.csv'}: no column {', '.join(missing)}")
@@ -77,7 +81,7 @@ def read_liggghts(case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
     for name, blocks in (("lig_particles.dump", pblocks), ("lig_pairs.dump", cblocks), ("lig_wallc.dump", wblocks)):
         strict.check_frames(d / name, blocks, [s["step"] for s in snaps])
     P = contact_params(case)
-    energies, energy_meta = account(case, d, ser, P)
+    energies, energy_meta = account(case, d, ser, P, meshes.half_step_work(case, ser, ends))
     nw = len(case.walls)
     dt = case.dt
     names = [w.name for w in case.walls]
@@ -92,7 +96,11 @@ def read_liggghts(case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
     version = _log_version(d / "log.liggghts")
     if version:
         meta.setdefault("engine", {})["version"] = version
-    writer = RunWriter(out_dir, {k: v for k, v in meta.items() if k != "status"}, case_text, names)
+    if not meshes.legacy(case):     # segments: shape and end; rotating walls: "rotates" (resultfiles reads it)
+        meta["walls"] = [dict(wall_table(w), **({"rotates": True} if k in turning else {}))
+                         for k, w in enumerate(case.walls)]
+    writer = RunWriter(out_dir, {k: v for k, v in meta.items() if k != "status"}, case_text, names,
+                       rotating=tuple(names[k] for k in turning))
     nan = float("nan")
 
     def stage_of(step: int) -> int:
@@ -102,7 +110,11 @@ def read_liggghts(case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
         row = [int(step), step * dt, stage_names[stage_of(step)]]
         for k in range(nw):
             row += [float(ser[f"w{k}_{c}"][i]) for c in ("x", "y", "fx", "fy")]
+            if k in turning:
+                row += [meshes.angle(case, case.walls[k], ends, int(step)), float(ser[f"w{k}_tq"][i])]
         writer.series(row + [int(round(ser["n_contacts"][i]))] + [float(energies[c][i]) for c in ENERGY_COLUMNS])
+    legacy = meshes.legacy(case)
+    box = None if legacy else fixed_box(case)
     for s in range(len(snaps)):
         srow = snaps[s]
         step, ks, code = int(srow["step"]), int(srow["stage"]), int(srow["code"])
@@ -123,6 +135,10 @@ def read_liggghts(case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
         vh = np.column_stack([pt["vx"] - 0.5 * dt * pt["fx"] / m, pt["vy"] - 0.5 * dt * pt["fy"] / m])
         wh = pt["omegaz"] - 0.5 * dt * pt["tqz"] / inertia
         x = np.column_stack([pt["x"], pt["y"]])
+        if not legacy:
+            far = meshes.past_plane_ends(case, box, x, pt["radius"], srow)
+            if far:
+                raise ResultError(f"{d / 'lig_particles.dump'}: snapshot {s}: {far}")
         particles = {"id": ids - 1, "x": pt["x"], "y": pt["y"], "r": r, "vx": pt["vx"], "vy": pt["vy"],
                      "omega": pt["omegaz"], "theta": np.full(n, nan)}    # no rotation angle in LIGGGHTS
         # ---- disc-disc contacts: c_pp = tag_i tag_j periodic shear(3) delta
@@ -165,11 +181,12 @@ def read_liggghts(case, engine_dir: Path, out_dir: Path, meta: dict) -> dict:
             keep = np.ones(len(warr), bool)
             keep[1:] = (mesh[1:] != mesh[:-1]) | (disc[1:] != disc[:-1])
             warr, mesh, disc = warr[keep], mesh[keep], disc[keep]
-            normals = np.array([w.normal for w in case.walls])
-            nx, ny = -normals[mesh, 0], -normals[mesh, 1]
-            vwall = _wall_velocities(case, kinds, srow, ks, code, dt)
+            # each contact's own normal (disc -> wall: a segment's end point beyond its ends) and the wall's velocity
+            # at its contact point (a rotating wall: omega x (Q - centre)), from the wall's position at the snapshot
+            nx, ny, vw = meshes.contact_geometry(case, mesh, x[disc], r[disc], srow, ends, step,
+                                                 _wall_velocities(case, kinds, srow, ks, code, dt), ks, code)
             delta = warr[:, 6]
-            vr = vh[disc] - vwall[mesh]
+            vr = vh[disc] - vw
             vn = vr[:, 0] * nx + vr[:, 1] * ny
             vt = -vr[:, 0] * ny + vr[:, 1] * nx
             if P["wall_tang"]:

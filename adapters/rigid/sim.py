@@ -11,7 +11,10 @@ import math
 import numpy as np
 
 from reference_dem.errors import EngineFailedError, EngineMissingError
-from reference_dem.stages import StageReport, run_stage
+from reference_dem.stages import StageReport, rotating_walls, run_stage
+from reference_dem.walls import wall_table
+
+from .walls import WallBodies, rotation_centre, shape_of
 
 DEFAULT_ITERATIONS = 100
 NO_SLIP_FRICTION = 1.0e12
@@ -80,20 +83,16 @@ class RigidSim:
             s.filter = pm.ShapeFilter(categories=0b01, mask=0b11)
             sp.add(b, s)
             self.bodies.append(b)
-        xs = np.concatenate([p.x, [w.point[0] for w in case.walls]])
-        ys = np.concatenate([p.y, [w.point[1] for w in case.walls]])
+        extra = [q for w in case.walls if shape_of(w) == "segment" for q in (w.end, rotation_centre(case, w.name))]
+        xs = np.concatenate([p.x, [w.point[0] for w in case.walls], [q[0] for q in extra]])
+        ys = np.concatenate([p.y, [w.point[1] for w in case.walls], [q[1] for q in extra]])
         half = 10.0 * (float(np.ptp(xs) + np.ptp(ys)) + 4.0 * float(self.rad.max()))
-        self.walls = []
-        self.wnormal = np.array([w.normal for w in case.walls], dtype=float).reshape(self.nw, 2)
-        for k, w in enumerate(case.walls):
-            b = pm.Body(body_type=pm.Body.KINEMATIC)
-            b.position = tuple(w.point)
-            tx, ty = -w.normal[1], w.normal[0]
-            s = pm.Segment(b, (-half * tx, -half * ty), (half * tx, half * ty), 0.0)
-            s.friction, s.elasticity, s.collision_type = fw, e_shape, WALL
-            s.filter = pm.ShapeFilter(categories=0b10, mask=0b01)      # walls never touch walls
-            sp.add(b, s)
-            self.walls.append(b)
+        self.wallset = WallBodies(pm, sp, case, half, fw, e_shape, WALL)
+        self.walls = self.wallset.bodies
+        self.wnormal = self.wallset.n0.copy()             # the inward normals now (segments turn)
+        self.rotating = rotating_walls(case)
+        self._rot = [k for k, w in enumerate(case.walls) if w.name in self.rotating]
+        self._grooves = {}
         if self.mu == 0.0 and self.mu_w > 0.0:
             mu_w = self.mu_w
 
@@ -107,7 +106,8 @@ class RigidSim:
         self._index = np.concatenate([np.arange(self.n), -np.arange(1, self.nw + 1)])[self._order]
         self._abuf, self._bbuf = pm.batch.Buffer(), pm.batch.Buffer()
         F = pm.batch.ArbiterFields
-        self._aflags = F.BODY_A_ID | F.BODY_B_ID | F.TOTAL_IMPULSE | F.CONTACT_COUNT | F.DISTANCE_1
+        self._aflags = (F.BODY_A_ID | F.BODY_B_ID | F.TOTAL_IMPULSE | F.CONTACT_COUNT | F.DISTANCE_1 | F.NORMAL
+                        | F.POINT_A_1 | F.POINT_B_1)
         lay = pm.batch.get_arbiter_layout(self._aflags)
         self._alay = lay
         self._ai = lay.int_stride
@@ -122,12 +122,14 @@ class RigidSim:
         self.stage_h0 = None
         self._arb = None
         self._wsum, self._wcount = np.zeros((self.nw, 2)), 0
+        self.wtorque, self._tsum = np.zeros(self.nw), np.zeros(self.nw)
         self.series_force = series_force
         self._start()
 
     # -------------------------------------------------------------- low level
     def _read_arbiters(self):
-        """(a, b, impulse on a (m, 2), overlap) of the arbiters of the last step, a, b our indices."""
+        """(a, b, impulse on a (m, 2), overlap, normal from a to b (m, 2), contact point on b (m, 2)) of the
+        arbiters of the last step, a, b our indices."""
         buf = self._abuf
         buf.clear()
         self.pm.batch.get_space_arbiters(self.space, self._aflags, buf)
@@ -142,7 +144,11 @@ class RigidSim:
         o = L[F.TOTAL_IMPULSE][0]
         imp = fl[:, o:o + 2].copy()
         ov = -fl[:, L[F.DISTANCE_1][0]]
-        return a, b, imp, ov
+        o = L[F.NORMAL][0]
+        nrm = fl[:, o:o + 2].copy()
+        o, ob = L[F.POINT_A_1][0], L[F.POINT_B_1][0]
+        q = np.where((b < 0)[:, None], fl[:, ob:ob + 2], fl[:, o:o + 2])    # the point on the wall (Q)
+        return a, b, imp, ov, nrm, q
 
     def _bodies(self):
         """(pos (n, 2), vel (n, 2), omega (n,), angle (n,)) of the discs, in our order."""
@@ -151,15 +157,16 @@ class RigidSim:
         self.pm.batch.get_space_bodies(self.space, self._bflags, buf)
         ids = np.frombuffer(buf.int_buf(), dtype=np.uintp).astype(np.uint64)
         fl = np.frombuffer(buf.float_buf(), dtype=np.float64).reshape(-1, 6).copy()   # angle, x, y, vx, vy, w
-        idx = self._index[np.searchsorted(self._ids_sorted, ids)]
-        disc = idx >= 0
+        at = np.minimum(np.searchsorted(self._ids_sorted, ids), len(self._ids_sorted) - 1)
+        idx = self._index[at]
+        disc = (idx >= 0) & (self._ids_sorted[at] == ids)     # (the static body of a servo's groove: not ours)
         out = np.empty((self.n, 6))
         out[idx[disc]] = fl[disc]
         return out[:, 1:3], out[:, 3:5], out[:, 5], out[:, 0]
 
     def _after_step(self):
         self._arb = self._read_arbiters()
-        a, b, imp, _ = self._arb
+        a, b, imp, _, _, q = self._arb
         wf = np.zeros((self.nw, 2))
         # the impulse is the one on body a; the force of the disc on a wall is minus the impulse on the disc
         sel = a < 0
@@ -169,6 +176,13 @@ class RigidSim:
         self.wforce = wf
         self._wsum += wf
         self._wcount += 1
+        if self._rot:
+            k = np.where(a < 0, -a - 1, -b - 1)
+            on = (a < 0) | (b < 0)
+            f = np.where((a < 0)[:, None], imp, -imp) / self.dt
+            self.wtorque = self.wallset.torques(k[on], q[on], f[on])
+            self._tsum += self.wtorque
+            self.wnormal = self.wallset.normals()
 
     def _start(self):
         """F(0) and v(1/2) from one step x(0) - dt v(-1/2) -> x(0) with the first stage's wall motions (kinematic
@@ -182,25 +196,30 @@ class RigidSim:
             b.position = (float(p.x[k] - dt * v_half[k, 0]), float(p.y[k] - dt * v_half[k, 1]))
             b.angle = -dt * float(p.omega[k])
         moving = []
+        at = [(tuple(w.position), w.angle) for w in self.walls]      # (a rotating wall's body: at its centre)
         for k, w in enumerate(self.walls):
             if w.body_type == self.pm.Body.KINEMATIC:
-                moving.append((w, tuple(w.velocity)))
+                moving.append((w, tuple(w.velocity), w.angular_velocity))
                 w.velocity = (0.0, 0.0)
+                w.angular_velocity = 0.0
         self.space.step(dt)
-        for w, v in moving:
+        for w, v, om in moving:
             w.velocity = v
+            w.angular_velocity = om
         for k, b in enumerate(self.bodies):
             b.position = (float(p.x[k]), float(p.y[k]))
             b.angle = 0.0
-        for w, wl in zip(self.walls, self.case.walls):
-            w.position = tuple(wl.point)
+        for w, (pos, ang) in zip(self.walls, at):
+            w.position = pos
+            w.angle = ang
         self._after_step()
         pos, vel, w, ang = self._bodies()
         self._v_whole = (np.column_stack([p.vx, p.vy]), np.array(p.omega, dtype=float))
         self._pos, self._ang = pos, ang
 
     def wall_points(self) -> np.ndarray:
-        return np.array([tuple(b.position) for b in self.walls], dtype=float).reshape(self.nw, 2)
+        """(nw, 2): each wall's point now (a plane's point, a segment's end A)."""
+        return self.wallset.points()
 
     def span(self, a: int, b: int, pts=None) -> float:
         pts = self.wall_points() if pts is None else pts
@@ -231,6 +250,15 @@ class RigidSim:
                 body.velocity_func = pm.Body.update_velocity
                 body.position_func = pm.Body.update_position
                 body.body_type = pm.Body.KINEMATIC
+            self._groove(k, m)
+            if m.kind == "rotate":
+                self.wallset.anchor(k, m.centre)
+                self.wallset.centres[k] = m.centre
+                body.velocity = (0.0, 0.0)
+                body.angular_velocity = float(m.omega)
+                continue
+            if body.angular_velocity != 0.0:
+                body.angular_velocity = 0.0
             if m.kind == "fixed":
                 body.velocity = (0.0, 0.0)
             elif m.kind == "velocity":
@@ -239,6 +267,25 @@ class RigidSim:
                 sc = tuple(names.index(x) for x in m.target_scale) if m.target_scale else None
                 self._servo.append((k, m, sc))
         self._targets = self.servo_targets()
+
+    def _groove(self, k, m):
+        """An implicit servo wall whose contacts can push it sideways (a frictional wall, a segment: its end points)
+        runs in a GrooveJoint along its normal through its point (its mass dt/G would otherwise yield to them
+        within the solve); none for a frictionless plane (today's walls, unchanged) and for other motions."""
+        old = self._grooves.pop(k, None)
+        if old is not None:
+            self.space.remove(old)
+        if not (m.kind == "servo" and self.servo_mode == "implicit"
+                and (self.mu_w > 0.0 or self.wallset.kind[k] == "segment")):
+            return
+        body, n = self.walls[k], self.wnormal[k]
+        half = self.wallset.half
+        p = tuple(body.position)
+        a = (p[0] - half * n[0], p[1] - half * n[1])
+        b = (p[0] + half * n[0], p[1] + half * n[1])
+        joint = self.pm.GrooveJoint(self.space.static_body, body, a, b, (0.0, 0.0))
+        self.space.add(joint)
+        self._grooves[k] = joint
 
     def _servo_velocity_func(self, k, m):
         """Velocity (before the solve) and position (the clip to v_max) functions of an implicit servo wall."""
@@ -305,10 +352,11 @@ class RigidSim:
         return sum(self.kinetic())
 
     def contacts_table(self) -> dict:
-        a, b, imp, ov = self._arb
+        a, b, imp, ov, nrm, _ = self._arb
         pos = self._pos
-        # pairs: i < j, n from i to j along the centre line, force on j; walls: i the disc, j = -k-1,
-        # n = -(wall normal), force of the disc on the wall
+        # pairs: i < j, n from i to j along the centre line, force on j; walls: i the disc, j = -k-1, n the
+        # contact's normal from the disc to the wall (a plane: -(wall normal); a segment: pymunk's, along Q - c),
+        # force of the disc on the wall
         i = np.where(a >= 0, a, b)
         j = np.where(a >= 0, b, a)
         f_on_a = imp / self.dt
@@ -323,6 +371,8 @@ class RigidSim:
             n[pair] = d / np.hypot(d[:, 0], d[:, 1])[:, None]
         if (~pair).any():
             n[~pair] = -self.wnormal[-j[~pair] - 1]
+            seg = ~pair & np.isin(-j - 1, self.wallset.segments)
+            n[seg] = np.where((a[seg] >= 0)[:, None], nrm[seg], -nrm[seg])     # pymunk's normal: from a to b
         fn = np.sum(f_j * n, axis=1)
         ft = f_j[:, 1] * n[:, 0] - f_j[:, 0] * n[:, 1]              # t = (-ny, nx)
         order = np.lexsort((j, i))
@@ -337,13 +387,20 @@ class RigidSim:
     def series_row(self) -> list:
         """A series row. Wall forces: with series_force = 'mean' (default) the mean over the steps since the
         previous row (impulse / elapsed time), else the force of this step alone."""
+        bad = self.wallset.past_plane_ends(self._pos, self.rad)
+        if bad:
+            raise EngineFailedError(f"pymunk: {bad} (step {self.step}, t = {self.t:.6g} s)")
         et, er = self.kinetic()
         row = [self.step, self.t, self.stage_name]
         pts = self.wall_points()
         wf = self._wsum / max(self._wcount, 1) if self.series_force == "mean" else self.wforce
-        self._wsum, self._wcount = np.zeros((self.nw, 2)), 0
+        tq = self._tsum / max(self._wcount, 1) if self.series_force == "mean" else self.wtorque
+        self._wsum, self._wcount, self._tsum = np.zeros((self.nw, 2)), 0, np.zeros(self.nw)
+        ang = self.wallset.angles()
         for k in range(self.nw):
             row += [pts[k, 0], pts[k, 1], wf[k, 0], wf[k, 1]]
+            if k in self._rot:
+                row += [ang[k], tq[k]]
         nan = float("nan")
         return row + [len(self._arb[0]), et, er] + [nan] * 8
 
@@ -375,13 +432,24 @@ class RigidSim:
     def state(self) -> dict:
         from reference_dem.case import STATE_FORMAT
         v, w = self._v_whole
-        pts = self.wall_points()
         return {"format": STATE_FORMAT, "case": self.case.name, "stage": self.stage_name, "step": self.step,
                 "t": self.t, "engine": "pymunk",
                 "particles": {"x": self._pos[:, 0].tolist(), "y": self._pos[:, 1].tolist(), "r": self.rad.tolist(),
                               "vx": v[:, 0].tolist(), "vy": v[:, 1].tolist(), "omega": w.tolist()},
-                "walls": [{"name": wl.name, "point": pts[k].tolist(), "normal": list(wl.normal)}
-                          for k, wl in enumerate(self.case.walls)]}
+                "walls": self.wall_entries()}
+
+    def wall_entries(self) -> list[dict]:
+        """The walls of a state file: name, point, normal as today; segments add shape, end (now), rotating walls
+        their angle since t = 0."""
+        pts, ends, nrm, ang = self.wall_points(), self.wallset.ends(), self.wnormal, self.wallset.angles()
+        out = []
+        for k, wl in enumerate(self.case.walls):
+            d = wall_table(wl, pts[k].tolist(), list(ends[k]) if k in ends else None,
+                           nrm[k].tolist() if k in ends else list(wl.normal))
+            if k in self._rot:
+                d["angle"] = float(ang[k])
+            out.append(d)
+        return out
 
     def write_snapshot(self, writer, label: str) -> int:
         return writer.snapshot(self.step, self.t, self.stage_name, label, self.particles_table(),

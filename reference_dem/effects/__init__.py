@@ -23,7 +23,7 @@ MODULES = {m.SPEC.name: m for m in (normal_spring, tangential_spring, dashpots, 
 EFFECTS: dict[str, EffectSpec] = {n: m.SPEC for n, m in MODULES.items() if m.SPEC.table is None}
 
 # Wall motions are effects too: a servo or a prescribed velocity is in the step only if a wall has it.
-WALL_MOTIONS = ("fixed", "velocity", "servo")
+WALL_MOTIONS = ("fixed", "velocity", "servo", "rotate")
 
 # entries of the step itself: time step and skin; wall work and released spring energy; what the
 # last force evaluation gave (normal and tangential force, overlap: the contacts table and C12)

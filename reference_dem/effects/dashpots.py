@@ -48,7 +48,8 @@ def apply(ctx):
     tang = ctx.site_tangential
     out = ["dfx = fdn * nx - fdt * ny", "dfy = fdn * ny + fdt * nx", "fdamp[i, 0] -= dfx", "fdamp[i, 1] -= dfy"]
     if ctx.wall:
-        return out + ["wdamp[w, 0] += dfx", "wdamp[w, 1] += dfy"] + (["tdamp[i] -= ci * fdt"] if tang else [])
+        rot = ["wtdamp[w] += rqx * dfy - rqy * dfx"] if ctx.rotating else []     # its torque about the centre
+        return out + ["wdamp[w, 0] += dfx", "wdamp[w, 1] += dfy"] + rot + (["tdamp[i] -= ci * fdt"] if tang else [])
     return out + ["fdamp[j, 0] += dfx", "fdamp[j, 1] += dfy"] + (["tdamp[i] -= ci * fdt", "tdamp[j] -= cj * fdt"]
                                                                if tang else [])
 
@@ -78,8 +79,12 @@ def wall_work(ctx):
     return ["acc[A_DASH] -= (wdamp[w, 0] * vx + wdamp[w, 1] * vy) * dt"]
 
 
+def rotation_work(ctx):
+    return ["acc[A_DASH] -= wtdamp[w] * om * dt"]        # the dashpots' share of a rotating wall's torque
+
+
 def clear_wall(ctx):
-    return ["wdamp[w, 0] = 0.0", "wdamp[w, 1] = 0.0"]
+    return ["wdamp[w, 0] = 0.0", "wdamp[w, 1] = 0.0"] + (["wtdamp[w] = 0.0"] if ctx.rotating else [])
 
 
 def start_credit(sim, dt, g):
@@ -92,6 +97,8 @@ def start_credit(sim, dt, g):
     if sim.plan.rotation:
         p0 += float(sim.tdamp @ (sim.omega + 0.5 * dt * sim.torque * sim.inv_I))
     p0 += float((sim.wdamp[sim.moving] * sim.wvel[sim.moving]).sum())
+    if sim.rotors.size:                   # rotating walls: the dashpots' torque about the centre times omega
+        p0 += float(sim.wtdamp[sim.rotors] @ sim.womega[sim.rotors, 0])
     return 0.5 * dt * p0
 
 

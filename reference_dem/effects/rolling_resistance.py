@@ -2,8 +2,9 @@
 
 On each body of a contact in which the bodies roll relative to each other, a torque of constant
 magnitude opposes the relative spin:  M_i = -mu_r R_eff |Fn| sign(w_i - w_j),  M_j = -M_i
-(a wall does not spin: w_rel = w_i). R_eff = R_i R_j / (R_i + R_j) for a pair (LIGGGHTS); for a
-wall R (``wall_radius = "radius"``, default: what LIGGGHTS 3.8.0 does, measured on
+(a fixed or moving wall does not spin: w_rel = w_i; a rotating one: w_rel = w_i - omega_w, and M_j acts
+on it, so that its torque and work include the couple). R_eff = R_i R_j / (R_i + R_j) for a pair
+(LIGGGHTS); for a wall R (``wall_radius = "radius"``, default: what LIGGGHTS 3.8.0 does, measured on
 cases/rolling_disc.toml, 2e-11 relative in the deceleration) or R - overlap/2 (``"contact_point"``,
 the lever of its tangential force). mu_r is dimensionless (a length ratio). |Fn|: the elastic part
 Kn delta (``normal_force = "elastic"``, LIGGGHTS' CDT) or the contact's normal force after the
@@ -115,6 +116,9 @@ def apply(ctx):
         ["torque[i] -= mr", "torque[j] += mr", "troll[i] -= mr", "troll[j] += mr"]
     wrel = line("wrel = omega[i]", "relative spin (walls do not spin)") if ctx.wall else \
         line("wrel = omega[i] - omega[j]", "relative spin")
+    if ctx.wall and ctx.rotating:        # a rotating wall spins: the couple acts on it too
+        wrel = line("wrel = omega[i] - womega[w, 0]", "relative spin (the wall's omega)")
+        body += ["wtorque[w] += mr", "wroll[w] += mr"]
     if ctx.opt("rolling_resistance", "model") == "viscous":
         return [wrel, line(f"mr = {mur} * {fabs} * wrel", "YADE's mRtype 1 as computed: mR |Fn| w_rel"), *body]
     if ctx.wall:
@@ -142,9 +146,21 @@ def pass_end(ctx):
     return ["acc[A_ROLL] -= dt * roll"]
 
 
+def rotation_work(ctx):
+    # the couple on a rotating wall: dissipated mr (w_i - omega_w), the -mr omega_w part booked here
+    return ["acc[A_ROLL] -= wroll[w] * om * dt"] if ctx.opt("rolling_resistance", "walls") else []
+
+
+def clear_wall(ctx):
+    return ["wroll[w] = 0.0"] if ctx.rotating and ctx.opt("rolling_resistance", "walls") else []
+
+
 def start_credit(sim, dt, g):
-    """Half of F(0)'s rolling power is credited back, as for the dashpots."""
-    return 0.5 * dt * float(sim.troll @ (sim.omega + 0.5 * dt * sim.torque * sim.inv_I))
+    """Half of F(0)'s rolling power is credited back, as for the dashpots (a rotating wall's share too)."""
+    credit = 0.5 * dt * float(sim.troll @ (sim.omega + 0.5 * dt * sim.torque * sim.inv_I))
+    if sim.rotors.size:
+        credit += 0.5 * dt * float(sim.wroll[sim.rotors] @ sim.womega[sim.rotors, 0])
+    return credit
 
 
 def values(case):
@@ -157,5 +173,8 @@ def energy(sim, e):
     from . import INDEX           # the allocation, made once every effect module is loaded
     _, w = sim.whole_step_velocity()
     pending = -0.5 * sim.case.dt * float(sim.troll @ w)
+    if sim.rotors.size:                   # the rotating walls' share of the couple
+        om = 0.5 * (sim.womega[sim.rotors, 0] + sim.womega[sim.rotors, 1])
+        pending -= 0.5 * sim.case.dt * float(sim.wroll[sim.rotors] @ om)
     e["d_rolling"] = sim.acc[INDEX["A_ROLL"]] + pending
     e["d_slip"] = e["d_slip"] + pending
