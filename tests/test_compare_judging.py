@@ -300,3 +300,77 @@ def test_a_wall_reaching_a_disc_at_exactly_zero_overlap_is_explained_as_the_onse
     div = [x for x in v if x.kind == "divergence"]
     assert div and all("wall_onset_at_zero" in x.note and "explained by" in x.note for x in div), div
     assert code == EXIT_AGREE, [x for x in v if x.passed is False]
+
+
+# ----------------------------------------------------------------------------- the wall checks' window
+SHELF = RESTING.replace('name = "resting"', 'name = "shelf"').replace(
+    "[time]", '[effects.gravity]\ng = 9.81\n[[walls]]\nname = "floor"\npoint = [0.0, -0.02]\nnormal = [0.0, 1.0]\n[time]')
+
+
+def _wall_pair(b_offset, b_force):
+    """Two synthetic runs of one disc (r = 10 mm) moving over a fixed floor: snapshots every 10 steps, series rows
+    every 5 (dt = 1e-4 s). Run b's disc is ``b_offset(step)`` m to the right of a's, its floor force
+    ``b_force(step)`` N above a's. The budget: D = g dt^2 = 9.8e-8 m (no contacts: a_max = g), R negligible;
+    Kn (R + D) = 9.8e-4 N."""
+    from reference_dem.results import RunResult
+    dt, r = 1e-4, 0.01
+    snaps = np.arange(0, 101, 10)
+    rows = np.arange(0, 101, 5)
+    meta = {"dt": dt, "density": 2650.0, "thickness": 0.01, "walls": [{"name": "floor", "point": [0.0, 0.0],
+                                                                       "normal": [0.0, 1.0]}],
+            "effects": {"gravity": {"g": 9.81}}}
+
+    def run(offset, force):
+        series = pd.DataFrame({"step": rows, "t": rows * dt, "stage": "rest", "n_contacts": 1,
+                               "wall_floor_x": 0.0, "wall_floor_y": 0.0, "wall_floor_fx": 0.0,
+                               "wall_floor_fy": [-0.0081 - force(s) for s in rows]})
+        snapshots = pd.DataFrame({"snapshot": np.arange(len(snaps)), "step": snaps, "t": snaps * dt, "stage": "rest",
+                                  "label": ""})
+        particles = pd.DataFrame({"snapshot": np.arange(len(snaps)), "id": 0, "x": [1e-3 * s * dt + offset(s)
+                                                                                    for s in snaps],
+                                  "y": r, "r": r, "vx": 1e-3, "vy": 0.0, "omega": 0.0})
+        contacts = pd.DataFrame({c: [] for c in ("snapshot", "i", "j", "nx", "ny", "fn", "ft", "overlap")})
+        return RunResult(Path("."), meta, series, snapshots, particles, contacts)
+    return run(lambda s: 0.0, lambda s: 0.0), run(b_offset, b_force)
+
+
+def _diverging(step):
+    """Within the budget to step 60 (5e-8 m), beyond it from step 70 (1e-6 m), the onset (0.01 r_min = 1e-4 m)
+    at step 90: a chaotic pair that leaves the linear budget before the onset."""
+    return {0: 0.0, 10: 0.0, 20: 1e-12, 30: 1e-11, 40: 1e-10, 50: 1e-9, 60: 5e-8, 70: 1e-6, 80: 5e-5}.get(step, 2e-4)
+
+
+def test_wall_rows_are_judged_only_while_the_divergence_is_within_the_budget(tmp_path):
+    """A wall-force difference (0.5 N, 500 x Kn (R + D)) on the rows after the divergence has left R(k) + D but
+    before the onset: judged up to the onset (the old window) it fails although the trajectories are
+    legitimately past the budget there; the wall rows stop at the last snapshot within it (step 60)."""
+    from crossdem.compare import series
+    from crossdem.compare.judge import pair_checks
+    case = _case(tmp_path, SHELF)
+    a, b = _wall_pair(_diverging, lambda s: 0.5 if s in (70, 75) else 0.0)
+    rows, info, _ = pair_checks(case, case.name, a, b, "yade", dict(case.compare))
+    assert (info["budget_t"], info["budget_out_t"], info["onset_t"]) == pytest.approx((0.006, 0.007, 0.009))
+    wall = [v for v in rows if v.kind == "wall"]
+    assert [(v.quantity, v.passed) for v in wall] == [("wall floor force", True)], wall
+    assert "rows up to t = 0.006 s, the last snapshot within the error budget R(k) + D: the divergence leaves " \
+           "it at t = 0.007 s, before the onset at 0.009 s" in wall[0].values
+    assert wall[0].tolerance == pytest.approx(1e4 * (9.81 * 1e-8 + 2.2e-16 * 0.01 * 60), rel=1e-3)  # not widened
+    old = series.wall_checks(a, b, "reference/yade", case.name, info["budget_obj"], 1e4, info["onset_t"], True)
+    assert [v.passed for v in old] == [False] and "rows up to t = 0.009 s" in old[0].values
+
+
+def test_a_wall_force_difference_inside_the_window_still_differs(tmp_path):
+    """The same pair with the 0.5 N difference at step 35, inside the budget: DIFFER on the wall force, as
+    before; and a pair that never leaves the budget is judged up to its last shared snapshot."""
+    from crossdem.compare.judge import pair_checks
+    case = _case(tmp_path, SHELF)
+    a, b = _wall_pair(_diverging, lambda s: 0.5 if s == 35 else 0.0)
+    rows, _, _ = pair_checks(case, case.name, a, b, "yade", dict(case.compare))
+    wall = [v for v in rows if v.kind == "wall"]
+    assert [v.passed for v in wall] == [False] and wall[0].difference == pytest.approx(0.5)
+    assert overall(rows)[0] == "DIFFER"
+    a, b = _wall_pair(lambda s: 1e-12 * s / 10, lambda s: 0.5 if s == 95 else 0.0)
+    rows, info, _ = pair_checks(case, case.name, a, b, "yade", dict(case.compare))
+    wall = [v for v in rows if v.kind == "wall"]
+    assert info["budget_out_t"] == float("inf") and [v.passed for v in wall] == [False]
+    assert "rows up to t = 0.01 s, the last shared snapshot" in wall[0].values

@@ -12,15 +12,19 @@ Mapping (see ARCHITECTURE.md for the case model):
 | case | pymunk |
 |---|---|
 | discs (C1) | ``Body(m, I)``, ``m = rho pi R^2 t``, ``I = m R^2 / 2``, one ``Circle`` each |
-| walls | one body per wall at its point, one ``Segment`` of radius 0 along it, 20 domain sizes long; walls never collide with walls |
+| planes (any angle) | one body per wall at its point, one ``Segment`` of radius 0 along it, 20 domain sizes long (a disc within 2 r of its line beyond that fails the run); walls never collide with walls |
+| segments | one body per wall, one ``Segment`` of radius 0 from A to B: Chipmunk's closest point (t clamped to [0, 1]) is the reference's contact, interior or end point, two-sided (``adapters.rigid.walls``) |
 | fixed / velocity walls | ``KINEMATIC`` bodies with that velocity (prescribed platen motion) |
+| rotate | a ``KINEMATIC`` body moved to the centre of rotation (the segment's ends re-expressed in its frame) with ``angular_velocity = omega``: pymunk turns it before finding contacts, and the solve sees v_w(Q) = omega x (Q - centre) |
 | servo walls (C11) | ``servo = implicit`` (default): a ``DYNAMIC`` body of mass dt/G that does not rotate; before the solve its velocity is set to G F_target, and the solve takes off the contact impulse / (dt/G) = G abs(F.n): v = G (F_target - abs(F.n)) with the contact force of the same step (backward Euler of C11), clipped to v_max where the position moves. ``servo = explicit``: a kinematic body with v = G (F_target - abs(F(n).n)) from the force of step n, set before the step, as ours; ``target_scale`` with the spans at step n in both |
+| servo walls that friction or an end point can push sideways | as above, held on the line along their normal by a ``GrooveJoint`` to the static body (else the body of mass dt/G yields sideways within the solve: 5.8e-4 m/s after one step of a sliding disc under a 1 N, G = 1e-3 platen) |
 | coulomb | pair friction ``tan(phi)`` disc-disc, ``tan(wall_phi)`` disc-wall: pymunk multiplies the shapes' values, so discs get ``sqrt(tan phi)`` and walls ``tan(wall_phi) / sqrt(tan phi)`` (``phi = 0`` with ``wall_phi > 0``: a pre-solve callback sets the disc-wall pair value) |
 | tangential_spring without coulomb | no slip (friction 1e12) |
 | no tangential_spring | friction 0: no tangential force, no rotation (as ours) |
 | gravity | ``Space.gravity = (0, -g)`` only if listed; ``Space.damping = 1`` (none) |
 | dashpots | dropped: impacts are plastic (elasticity 0); engine option ``restitution = e`` gives every shape the elasticity sqrt(e) (pair value e) |
-| contact forces | the arbiters' impulses of the step / dt (``total_impulse`` via ``pymunk.batch``), on j along n from i to j and t = n + 90 deg; overlap = minus pymunk's contact-point distance |
+| contact forces | the arbiters' impulses of the step / dt (``total_impulse`` via ``pymunk.batch``), on j along n from i to j and t = n + 90 deg (wall contacts: n from the disc to the wall, -n of a plane, pymunk's arbiter normal at a segment); overlap = minus pymunk's contact-point distance |
+| rotating walls in series.csv | ``wall_<w>_angle`` (the body's angle) and ``wall_<w>_torque``: (Q - centre) x F_w summed over the wall's contacts, Q pymunk's contact point on the wall, averaged as the forces |
 | wall forces in series.csv | the mean impulse rate over the steps since the previous row (``series_force = mean``, default), since the force of one step of a rigid hyperstatic packing is not unique; ``series_force = step``: that step's |
 | time step | the case's dt; 100 solver iterations (``iterations``) |
 
@@ -57,14 +61,18 @@ What it cannot represent (``NOT_REPRESENTED``), and the rule of ``check``:
   = allow``): rigid contacts only push and slip at ``tan(phi) Fn``; these change the physics even in
   the rigid limit;
 - dropped (the rigid limit): Kn, Kt, the normal form (total / incremental), the lever (R or
-  R - overlap/2: pymunk's lever is the centre-to-contact-point distance), the dashpots (beta);
-- a case without ``[specimen]`` is refused: its outputs (overlaps, contact durations, the
-  restitution of the spring-dashpot, a resting overlap m g / Kn) are stiffness-specific. A specimen
-  case (the biaxial test) runs as "the rigid limit", compared only on its peak stress ratio,
+  R - overlap/2: pymunk's lever is R, its contact point on a disc c + R n), the dashpots (beta);
+- a case without ``[specimen]`` that is no example scene is refused: its outputs (overlaps, contact
+  durations, the restitution of the spring-dashpot, a resting overlap m g / Kn) are stiffness-specific.
+  A specimen case (the biaxial test) runs as "the rigid limit", compared only on its peak stress ratio,
   dilatancy rate and fabric (``RIGID_INDEPENDENT``: the ``rigid`` quantities of
   ``reference_dem.quantities``); strains to peak, elastic volume change, coordination and force
-  anisotropies depend on the stiffness (see ``crossdem stiffness``). ``scope = "any"`` (Python API
-  only, for the engine's own sanity tests) lets a contact-level case run.
+  anisotropies depend on the stiffness (see ``crossdem stiffness``). The example scenes
+  (``reference_dem.scenes.scene_of`` names them: incline, slope, hopper, drum) run too: compare judges
+  pymunk on their stiffness-independent quantities only (``crossdem.compare.scenes``: the incline's
+  acceleration, the slope's wall load and smooth retaining ratio, the hopper's rate where the run gives
+  an error estimate, the drum's angle). ``scope = "any"`` (Python API only, for the engine's own sanity
+  tests) lets a contact-level case run.
 Energies other than the kinetic ones are NaN (no springs, no dissipation account).
 """
 from __future__ import annotations
@@ -79,9 +87,13 @@ import numpy as np
 from reference_dem import effects
 from reference_dem.errors import EngineFailedError
 from reference_dem.quantities import stiffness_independent
+from reference_dem.scenes import scene_of
+from reference_dem.stages import rotating_walls
+from reference_dem.walls import wall_table
 
 from ..external import ExternalAdapter
 from .sim import DEFAULT_ITERATIONS, NO_SLIP_FRICTION, RigidSim, frictions, pymunk_module
+from .walls import shape_of
 
 __all__ = ["DEFAULT_ITERATIONS", "NO_SLIP_FRICTION", "NOT_REPRESENTED", "RIGID_INDEPENDENT", "InProcessProfile",
            "PymunkAdapter", "RigidSim", "frictions"]
@@ -91,7 +103,8 @@ NOT_REPRESENTED = {
     "normal_spring.form": "dropped: no spring, so total and incremental are the same",
     "normal_spring.tension = allow": "refused: a rigid contact only pushes",
     "tangential_spring.kt": "dropped: sticking contacts are rigid (no elastic tangential displacement)",
-    "tangential_spring.lever": "dropped: the lever is the centre-to-contact-point distance (R - overlap/2)",
+    "tangential_spring.lever": "dropped: the lever is R (Chipmunk's contact point on a disc is c + R n; measured: "
+                               "2/3 g sin(theta) rolling at a 2 % overlap)",
     "dashpots.beta": "dropped: plastic impacts (elasticity 0) unless the engine option restitution is given",
     "coulomb.cohesion": "refused: Chipmunk's friction cap is mu Fn, without a cohesion term",
     "coulomb.wall_cohesion": "refused: as coulomb.cohesion",
@@ -112,6 +125,14 @@ class InProcessProfile:
         return f"pymunk {pm.version} (Chipmunk2D {pm.chipmunk_version.split('-')[0]})"
 
 
+def wall_meta(case) -> list[dict]:
+    """meta.json's walls, as the reference writes them: a plane's name, point and normal; a segment's
+    ``wall_table`` entry (shape, end), with ``"rotates": true`` where it rotates in the run's stages."""
+    rot = rotating_walls(case)
+    return [{"name": w.name, "point": w.point, "normal": w.normal} if shape_of(w) == "plane" else
+            dict(wall_table(w), **({"rotates": True} if w.name in rot else {})) for w in case.walls]
+
+
 def _overlap_stats(ov, case) -> dict:
     r_min = float(case.particles.r.min())
     return {"max_over_r": float(np.max(ov) / r_min) if len(ov) else 0.0,
@@ -124,6 +145,8 @@ class PymunkAdapter(ExternalAdapter):
     name = "pymunk"
     supported_effects = frozenset({"gravity", "normal_spring", "tangential_spring", "dashpots", "coulomb"})
     rigid_limit = True
+    wall_geometry = ("planes at any angle (point, normal) and finite segments (two end points, two-sided); fixed, "
+                     "velocity, servo and rotate motions")
     not_represented = NOT_REPRESENTED
     rigid_independent = RIGID_INDEPENDENT
     engine_options = {"protocol": ExternalAdapter.engine_options["protocol"],
@@ -140,7 +163,7 @@ class PymunkAdapter(ExternalAdapter):
         if scope not in ("specimen", "any"):
             from reference_dem.errors import CaseError
             raise CaseError("pymunk scope", scope, "'specimen' or 'any'")
-        if scope == "specimen" and case.specimen is None:
+        if scope == "specimen" and case.specimen is None and scene_of(case.name) is None:
             return [(
                 "a case without [specimen]",
                 "pymunk is the rigid-contact limit (no Kn, Kt, dashpots); the outputs of a case without a specimen "
@@ -223,7 +246,7 @@ class PymunkAdapter(ExternalAdapter):
                 "command": command if command is not None else sys.argv, "dt": case.dt,
                 "dt_crit": critical_step(case)[0], "n_particles": case.particles.n, "thickness": case.thickness,
                 "density": case.density,
-                "walls": [{"name": w.name, "point": w.point, "normal": w.normal} for w in case.walls],
+                "walls": wall_meta(case),
                 "effects": {k: dict(v.params) for k, v in e.items()}, "velocity_convention": "whole-step",
                 "specimen": dict(case.specimen) if case.specimen else None,
                 "solid_area": float(np.sum(np.pi * case.particles.r ** 2))}
@@ -231,7 +254,7 @@ class PymunkAdapter(ExternalAdapter):
         if gen is not None and "packing" in gen:     # a run from a saved state: no contact history (no springs)
             meta["history"] = "reset"
         writer = RunWriter(out, meta, case_text if case_text is not None else dump_toml(case.raw),
-                           [w.name for w in case.walls])
+                           [w.name for w in case.walls], rotating_walls(case))
         reports = []
         sim = None
         try:

@@ -6,7 +6,7 @@ from pathlib import Path
 from reference_dem.errors import ResultError
 
 from ..progress import Batch
-from . import biaxial, diagnosis, events, series, trajectory
+from . import biaxial, diagnosis, events, scenes, series, trajectory
 from .figures import fig_chains, fig_divergence, fig_ensemble, fig_fabric, fig_overlay
 from .page import summary_lines, write_page, write_tables
 from .runs import (Request, branch_results, compress_engine_output, declared_options, keep_read_snapshots,
@@ -56,10 +56,11 @@ def pair_checks(case, name: str, run_a, run_b, eng: str, tol: dict, res=None):
             + (f"; first disc out of the rounding budget: {dep['disc']} at t = {dep['t']:.4g} s" if dep else "")
             + ("" if decisive else "; rigid limit: another contact law, so not judged")))
     onset = info["onset_t"] if info["onset_t"] == info["onset_t"] else float("inf")
-    out += series.wall_checks(run_a, run_b, pair, name, budget, _kn(case), onset, decisive)
+    out += series.wall_checks(run_a, run_b, pair, name, budget, _kn(case), onset, decisive, info)   # to R(k) + D
     out += series.energy_checks(run_a, run_b, pair, name, tol, onset, decisive, eng)
     out += events.event_checks(run_a, run_b, pair, name, tol, decisive, eng, onset,
                                case.has("tangential_spring") or case.has("rolling_resistance"))
+    out += scenes.scene_checks(case, name, run_a, run_b, pair, tol, not decisive)   # scenes (incline, hopper ...)
     if res is not None:
         out += biaxial.same_start_checks(res[0], res[1], onset, pair, name, tol, rigid)
     return out, info, tr

@@ -1,8 +1,12 @@
 """Walls and energies of two runs from the same start, row by row of their series (same steps).
 
 Only the rows before the onset of divergence are decisive (after it the two runs are different
-realisations of a chaotic system). A wall's position is judged only where the wall moves in the reference
-run, its force only where some disc touches it in either run: a fixed, untouched wall cannot differ.
+realisations of a chaotic system). The wall checks, whose tolerance is the error budget, stop earlier:
+at the last shared snapshot whose divergence is within R(k) + D (``wall_window``; a chaotic run amplifies
+rounding past that linear budget before 0.01 r_min, and nothing is known of the rows after the last shared
+snapshot: runs whose stages end on a criterion are at other stages there). A wall's position is judged only
+where the wall moves in the reference run, its force only where some disc touches it in either run: a fixed,
+untouched wall cannot differ.
 
 - wall force: max |F_a - F_b| <= Kn (R(k) + D), the error budget (``trajectory.Budget``) turned into a force
   by the normal stiffness; wall position: max |p_a - p_b| <= R(k) + D.
@@ -32,15 +36,33 @@ def aligned(run_a, run_b, onset_t: float):
     return m[t <= onset_t].reset_index(drop=True)
 
 
-def wall_checks(run_a, run_b, pair: str, branch: str, budget, kn: float, onset_t: float, decisive: bool):
-    m = aligned(run_a, run_b, onset_t)
+def wall_window(m, onset_t: float, info: dict | None):
+    """The rows of ``aligned``'s ``m`` the wall checks judge, and the text that says which: those up to the last
+    shared snapshot whose divergence is within R(k) + D (``trajectory.classify``'s ``budget_step`` / ``budget_t``:
+    nothing is known of the rows after it) where that comes before the onset; else all rows up to the onset."""
+    end = (info or {}).get("budget_t", float("inf"))
+    if not len(m) or not end < onset_t:
+        return m, ""
+    step = info.get("budget_step")
+    keep = (m.step <= step) if step is not None else (m.t_a - m.t_a.iloc[0] <= end)
+    out_t = info.get("budget_out_t", float("inf"))
+    onset = f"before the onset at {onset_t:.3g} s" if onset_t < float("inf") else "and never reaches the onset"
+    return m[keep].reset_index(drop=True), (
+        f", the last snapshot within the error budget R(k) + D: the divergence leaves it at t = {out_t:.3g} s, {onset}"
+        if out_t < float("inf") else ", the last shared snapshot: the divergence stays within R(k) + D up to it")
+
+
+def wall_checks(run_a, run_b, pair: str, branch: str, budget, kn: float, onset_t: float, decisive: bool,
+                info: dict | None = None):
+    """Wall position and force rows; ``info``: the pair's ``trajectory.classify`` (the window, ``wall_window``)."""
+    m, why = wall_window(aligned(run_a, run_b, onset_t), onset_t, info)
     out = []
     if not len(m):
         return out
     k = float(m.step.iloc[-1] - m.step.iloc[0])
     lim_len = float(budget.rounding(k)) + budget.integrator
     note = "" if decisive else "rigid limit: another contact law, not judged"
-    span = f"rows up to t = {float(m.t_a.iloc[-1] - m.t_a.iloc[0]):.3g} s"
+    span = f"rows up to t = {float(m.t_a.iloc[-1] - m.t_a.iloc[0]):.3g} s{why}"
     for w in run_a.meta["walls"]:
         n = w["name"]
         cols = [f"wall_{n}_{c}_{s}" for c in ("x", "y", "fx", "fy") for s in "ab"]

@@ -17,6 +17,9 @@ level), all three faithful; ``mismatch`` (d > R(k) + D: another model), which is
 the reference rerun in the other engine's conventions) and fails unless explained. The onset of chaotic
 divergence (the single-run curves are decisive only before it) is where d first exceeds
 ``[compare] divergence_onset`` x r_min; the first disc to leave the rounding budget is named with its time.
+``classify`` also gives the last shared snapshot still within the whole budget R(k) + D (``budget_step``,
+``budget_t``: the last shared one when none leaves it; ``budget_out_t`` the first one beyond it, inf when
+none): the window of the wall checks (``series.wall_checks``), whose tolerance is that budget.
 """
 from __future__ import annotations
 
@@ -125,11 +128,16 @@ def classify(tr: dict, budget: Budget, onset_rmin: float) -> dict:
     later = k > 0
     r_min = budget.r_min
     out = {"class": "undetermined", "first": float("nan"), "t_first": float("nan"), "k_first": 0,
-           "onset_t": float("nan"), "disc": None, "departure": None, "moves": tr.get("moves", False)}
+           "onset_t": float("nan"), "disc": None, "departure": None, "moves": tr.get("moves", False),
+           "budget_step": None, "budget_t": float("inf"), "budget_out_t": float("inf")}
     if not np.any(later):
         return out
     over = np.nonzero(d > onset_rmin * r_min)[0]
     out["onset_t"] = float(t[over[0]]) if over.size else float("inf")
+    out_of = np.nonzero(later & (d > budget.rounding(k) + budget.integrator))[0]
+    j = int(out_of[0]) if out_of.size else len(t)   # the last snapshot still within R(k) + D: j - 1 (0: the start)
+    out.update({"budget_step": int(tr["step"][j - 1]) if "step" in tr else None, "budget_t": float(t[j - 1]),
+                "budget_out_t": float(t[j]) if out_of.size else float("inf")})
     diff = np.nonzero(later & (d > 0))[0]
     if not diff.size:
         out.update({"class": "identical", "first": 0.0, "t_first": float(t[later][0]), "k_first": int(k[later][0])})
