@@ -147,6 +147,22 @@ def _parser() -> argparse.ArgumentParser:
                     help="write the pvpython script that renders a run.pvd as the paper's Fig. 4 (discs coloured "
                          "by speed, force chains as tubes scaled by fn)")
     vt.add_argument("--incomplete", action="store_true", help="also runs that did not complete (failed, interrupted)")
+    vf = sub.add_parser("verify", help="the Chung & Ooi (2011) impact benchmarks, posed for discs, on every engine",
+                        description="Runs every case of --cases (Chung & Ooi 2011 Tests 1-4 posed in 2D for discs) on "
+                                    "each engine that accepts it (reusing finished runs), judges Test 4 against the "
+                                    "published e_t and the disc formulas, Tests 1-3 against the linear closed forms, "
+                                    "prints the table and writes verify.md, verify.csv and test1..4.png to --out. "
+                                    "Exit status 0: every judged value passes; 3: one fails; 4: nothing judged (every "
+                                    "engine refused); 1: a run failed; 2: bad input or an engine is missing.")
+    vf.add_argument("--cases", default="cases/verify", help="the benchmark cases and published/ (default: cases/verify, "
+                                                            "relative to the working directory)")
+    vf.add_argument("--out", default="runs/verify", help="table, figures and runs (default: runs/verify)")
+    vf.add_argument("--engines", default="reference,yade,liggghts,pymunk",
+                    help="comma-separated (default: reference,yade,liggghts,pymunk; an engine refusing a case is a "
+                         "REFUSED row naming why)")
+    vf.add_argument("--jobs", type=int, default=None, metavar="N",
+                    help="independent runs at once on this machine (default: the number of cores; 1: in this process)")
+    vf.add_argument("--quiet", action="store_true", help="no progress lines")
     return ap
 
 
@@ -177,7 +193,7 @@ def cmd_run(args) -> int:
     from adapters import run_into
     from .paraview import write_run
     from .progress import RunLine
-    from .report import biaxial_report
+    from .report import biaxial_report, reports_biaxial
     progress = RunLine(quiet=args.quiet, warn_always=True)       # on a terminal only; warnings always
     written, report = [], io.StringIO()
 
@@ -185,7 +201,7 @@ def cmd_run(args) -> int:
         for run_dir in ([staging / name for name in metas] if case.branches else [staging]):
             w = write_run(run_dir)
             written.append((w, out / w.pvd.relative_to(staging)))
-        if case.branches:
+        if reports_biaxial(case):
             with contextlib.redirect_stdout(report):
                 biaxial_report(case, staging, metas)
     try:
@@ -495,6 +511,34 @@ def cmd_reports(args) -> int:
     return cli_reports(args)
 
 
+def cmd_verify(args) -> int:
+    import os
+    from adapters import ENGINES, get_adapter
+    from .verify import load_cases, published, verify
+    engines = [e.strip() for e in args.engines.split(",") if e.strip()]
+    try:
+        published(args.cases)
+        load_cases(args.cases)
+        for e in engines:
+            adapter = get_adapter(e)
+            if e != "reference" and hasattr(adapter, "profile"):
+                adapter.profile().which()
+        if args.jobs is not None and args.jobs < 1:
+            raise CaseError("--jobs", args.jobs, "a whole number of runs at once >= 1")
+    except (CaseError, EngineMissingError) as e:
+        _error(f"{e} (engines known: {', '.join(sorted(ENGINES))})")
+        return EXIT_BAD_INPUT
+    try:
+        code, rows = verify(engines, Path(args.out), args.cases, jobs=args.jobs or os.cpu_count() or 1,
+                            log=(lambda *a: None) if args.quiet else print, quiet=args.quiet)
+    except CrossdemError as e:
+        _error(str(e))
+        return EXIT_FAILED
+    print((Path(args.out) / "verify.md").read_text(), end="")
+    print(f"written: {Path(args.out) / 'verify.md'}, verify.csv, test*.png")
+    return code
+
+
 def main(argv=None) -> int:
     """Parse and run one command. SIGINT and SIGTERM raise ``reference_dem.errors.Interrupted`` while it runs
     (``reference_dem.rundir.interrupts_raised``): every run it writes is marked 'interrupted', no engine
@@ -503,7 +547,7 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     command = {"reports": cmd_reports, "run": cmd_run, "check": cmd_check, "bench": cmd_bench,
                "compare": cmd_compare, "stability": cmd_stability, "stiffness": cmd_stiffness, "sweep": cmd_sweep,
-               "vtk": cmd_vtk, "engines": cmd_engines}[args.command]
+               "vtk": cmd_vtk, "engines": cmd_engines, "verify": cmd_verify}[args.command]
     with interrupts_raised():
         try:
             return command(args)

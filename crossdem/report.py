@@ -96,6 +96,16 @@ def fig5(run, snaps: dict, path: Path, title: str, bins: int = 18):
 
 
 # ----------------------------------------------------------------------------- the report
+def reports_biaxial(case) -> bool:
+    """Whether ``crossdem run`` writes the biaxial report for a case: branches, a [specimen], and in every branch
+    the stage the biaxial quantities are measured over (``reference_dem.specimen.MEASURED_STAGE``)."""
+    from reference_dem.specimen import MEASURED_STAGE
+    if not case.branches or case.specimen is None:
+        return False
+    return all(any(isinstance(st, dict) and st.get("name") == MEASURED_STAGE for st in b.stages)
+               for b in case.branches)
+
+
 def biaxial_report(case, out, metas: dict) -> dict:
     """Figures and summary for a case with branches (one per friction angle). Returns the summary."""
     from reference_dem.results import load_run

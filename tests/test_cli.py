@@ -280,3 +280,17 @@ def test_not_a_run_directory(tmp_path):
     with pytest.raises(ResultError) as info:
         load_run(tmp_path)
     assert "no meta.json" in str(info.value)
+
+
+def test_a_branched_case_without_a_specimen_runs_without_the_biaxial_report(tmp_path, capsys):
+    """Branches alone do not make a biaxial test: the run completes (exit 0) and writes no Figs. 3-5."""
+    text = (Path("cases/two_disc_impact.toml").read_text()
+            .replace('name = "impact"\n', 'name = "impact"\nsave_state = true\n', 1)
+            + '\n[[branches]]\nname = "again"\nset = {"time.dt" = 1e-6}\n[[branches.stages]]\nname = "more"\n'
+              'duration = 0.001\n')
+    case = tmp_path / "branched.toml"
+    case.write_text(text)
+    out = tmp_path / "run"
+    assert main(["run", str(case), "--out", str(out), "--quiet"]) == 0
+    assert load_run(out / "again").meta["status"] == "complete"
+    assert not list(out.glob("fig3_*.png"))

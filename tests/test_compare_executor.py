@@ -125,7 +125,8 @@ def test_a_two_seed_biaxial_compare_is_the_same_with_one_job_and_two(tmp_path, m
     assert_same(tmp_path / "j1", tmp_path / "j2")
     seen = []                           # reuse stays: everything finished, nothing is submitted again
     compare(case, ["reference", "liggghts"], tmp_path / "j2", ov, quiet=True, log=seen.append, jobs=2)
-    assert [s for s in seen if " running " in s] == [] and len([s for s in seen if "reusing" in s]) == 10
+    # 12: the 10 runs of before and, since Chung & Ooi Test 4 joined the verification suite, one more per engine
+    assert [s for s in seen if " running " in s] == [] and len([s for s in seen if "reusing" in s]) == 12
 
 
 class Losing:

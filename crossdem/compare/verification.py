@@ -8,6 +8,11 @@ dashpots' beta, density, thickness, gravity. The impact's dt is 2e-6 s or a thou
 duration if shorter (the clipped impact's discretisation error in e is about 240 dt / t_c, first order,
 tests/test_analytic.py), its duration long enough for the contact; the floor's dt at most a twentieth of
 its critical step. Its runs (``verification_requests``) go into compare's batch with the others.
+
+Chung & Ooi (2011) Test 4 (``cases/verify/chung_ooi_test4.toml`` under ``cases_dir``: 17 oblique impacts on a
+frictional floor, one run per engine; ``crossdem.verify``) with its own published parameters, not the compared
+case's: e_t at the published incidences against the published values (2 %), e_n there against the clipped
+closed form (0.5 %), spin and contact-point rebound angle against the disc formulas (2 %, 1 deg).
 """
 from __future__ import annotations
 
@@ -46,6 +51,7 @@ def verification_cases(cases_dir="cases", case=None) -> tuple:
     impact = load_case(root / "two_disc_impact.toml", mat + [
         f"time.dt={dt!r}", f"stages.impact.duration={max(0.005, 2 * tc + 2e-4)!r}", "output.series_every=1",
         f"output.snapshot_every={max(1, int(round(1e-3 / dt)))}"])
+    test4_case(cases_dir)                          # refused here when missing, before anything runs
     floor = load_case(root / "disc_on_floor.toml", mat)
     if case is not None and case.has("gravity"):
         floor = load_case(root / "disc_on_floor.toml", mat + [f"effects.gravity.g={float(case.param('gravity', 'g'))!r}"])
@@ -55,6 +61,49 @@ def verification_cases(cases_dir="cases", case=None) -> tuple:
                           + ([f"effects.gravity.g={float(case.param('gravity', 'g'))!r}"]
                              if case is not None and case.has("gravity") else []))
     return impact, floor
+
+
+TEST4 = Path("verify") / "chung_ooi_test4.toml"
+
+
+def test4_case(cases_dir="cases"):
+    """Chung & Ooi Test 4 from ``cases_dir/verify`` (CaseError naming a missing file)."""
+    from reference_dem.case import load_case
+    return load_case(Path(cases_dir) / TEST4)
+
+
+def _test4_requests(engines, out: Path, cases_dir) -> list[Request]:
+    from ..verify import refusal
+    case = test4_case(cases_dir)
+    return [Request(f"compare/verification/{eng}/chung_ooi_test4", case, eng,
+                    out / "verification" / eng / "chung_ooi_test4") for eng in engines if refusal(eng, case) is None]
+
+
+def _test4_rows(engines, out: Path, cases_dir, status: dict) -> list[dict]:
+    """Test 4 rows in this section's form, at the published incidences: e_t against the published values, e_n,
+    spin and rebound angle against the closed forms; a refused engine or a failed run is a row not judged."""
+    from .. import verify as v
+    case = test4_case(cases_dir)
+    pub = v.published(Path(cases_dir) / "verify")
+    angles = {p["incidence_deg"] for p in pub}
+    rows = []
+    for eng in engines:
+        why = v.refusal(eng, case)
+        err = status.get(f"compare/verification/{eng}/chung_ooi_test4")
+        run = None if why or err else v.load_complete(out / "verification" / eng / "chung_ooi_test4")
+        if run is None:
+            rows.append({"case": "Chung & Ooi Test 4", "quantity": "refused" if why else "run failed", "engine": eng,
+                         "value": float("nan"), "exact": float("nan"), "rel_error": float("nan"),
+                         "tolerance": v.TOL["e_t"], "note": (why or err or "the run is not complete")[:200]})
+            continue
+        judged, _ = v.test4_rows(eng, run, case, pub, v.normal_expected(case)["e"])
+        for r in judged:
+            if round(r["incidence_deg"]) in angles:
+                rows.append({"case": "Chung & Ooi Test 4", "quantity": f"{r['quantity']} at {r['incidence_deg']:g} deg",
+                             "engine": eng, "value": r["value"], "exact": r["expected"], "rel_error": r["error"],
+                             "tolerance": r["tolerance"], "note": f"{r['source']}; {r['note']}",
+                             "parameters": "the case's own (published Test 4 inputs)"})
+    return rows
 
 
 def _refusal(eng: str, impact, floor) -> str | None:
@@ -75,7 +124,7 @@ def verification_requests(engines: list[str], out: Path, cases_dir="cases", case
     impact, floor = verification_cases(cases_dir, case)
     return [Request(f"compare/verification/{eng}/{name}", c, eng, out / "verification" / eng / name)
             for eng in engines if _refusal(eng, impact, floor) is None
-            for name, c in (("impact", impact), ("floor", floor))]
+            for name, c in (("impact", impact), ("floor", floor))] + _test4_requests(engines, out, cases_dir)
 
 
 def verification(engines: list[str], out: Path, log=print, cases_dir="cases", batch=None, case=None,
@@ -120,9 +169,10 @@ def verification(engines: list[str], out: Path, log=print, cases_dir="cases", ba
                                      tc_exact, rtol)
             else:
                 rows += _floor_rows(load_run(out / "verification" / eng / name), eng, mf, g, ov_exact, rtol)
+    rows += _test4_rows(engines, out, cases_dir, status)
     for r in rows:
         r["passed"] = bool(abs(r["rel_error"]) <= r["tolerance"]) if r["rel_error"] == r["rel_error"] else None
-        r["parameters"] = params
+        r.setdefault("parameters", params)
         r.setdefault("note", "")
     return rows
 
