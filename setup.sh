@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up crossdem on a fresh Debian machine and run the tests or the main job.
-#   bash setup.sh test   # system packages (YADE, LIGGGHTS), a venv in .venv, then the test suite
+#   bash setup.sh test   # system packages (YADE, LIGGGHTS), a venv in .venv, the kernels compiled, the test suite
 #   bash setup.sh main   # the same set-up, then the main job on the reference engine
 set -euo pipefail
 cd "$(dirname "$0")"
@@ -15,6 +15,9 @@ fi
 [ -x .venv/bin/python ] || python3 -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e '.[test]'
+# compile every kernel of the shipped cases' stage plans now (kernel cache + numba's cache, keyed by the effect
+# set and the sources), so that the first crossdem run of any shipped case loads them instead (issue 18)
+.venv/bin/crossdem warm
 case "$mode" in
   test) .venv/bin/python -m pytest -q ;;
   main) .venv/bin/crossdem run cases/biaxial46.toml --out runs/biaxial46

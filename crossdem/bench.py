@@ -13,7 +13,9 @@ Sections of the report (bench.md, bench.json, bench_scaling.png):
    walls, all effects but gravity), the same case file for every engine: time per particle-step
    and peak resident memory per disc (each N in a fresh process); LIGGGHTS serial and np = 2 beside;
 4. the biaxial protocol at 10,000 discs (cases/biaxial10k.toml): the compression stage from the
-   reference's prepared state, reference against LIGGGHTS serial and np = 2.
+   reference's prepared state, reference against LIGGGHTS serial and np = 2;
+5.-8. issue 18's targets (``crossdem.bench_targets``): first runs after ``crossdem warm``, a new
+   combination's compile, threads 1 and 2, 10^6 discs, the dense packing against LIGGGHTS np = 2.
 Wall-clock time, best of repeats, one thread for the reference. Targets (issue 9) are checked in
 the report, not in timed tests. The case files are arguments (the command's ``--case`` and
 ``--dense-case``, by default ``cases/biaxial46.toml`` and ``cases/biaxial10k.toml`` of the current
@@ -129,7 +131,7 @@ CONFIGURATIONS = {"liggghts": [{}, {"np": "2"}], "yade": [{"energy": "light"}]}
 BASE_OPTIONS = ("", "energy=light")     # the configuration each target is judged on
 
 
-def _external_engines(engines, only=None):
+def external_engines(engines, only=None):
     """(name, adapter, options, error) for each configuration of each external engine asked for
     (``CONFIGURATIONS``, every other engine once); error is the reason it cannot run here, or None."""
     from adapters import ENGINES, get_adapter
@@ -146,11 +148,11 @@ def _external_engines(engines, only=None):
             yield eng, ad, opts, None
 
 
-def _option(opts: dict) -> str:
+def option_text(opts: dict) -> str:
     return " ".join(f"{k}={v}" for k, v in opts.items())
 
 
-def _difference_timing(ad, opts: dict, case_for, lengths: tuple[int, int], prefix: Path, repeats: int):
+def difference_timing(ad, opts: dict, case_for, lengths: tuple[int, int], prefix: Path, repeats: int):
     """Time per step (us) and start-up (s) of an external engine: two runs of ``lengths`` steps (each the best
     of ``repeats``; ``case_for(steps)`` gives the case), so that the start-up cancels in the difference."""
     from reference_dem.case import dump_toml
@@ -177,15 +179,15 @@ def compression_rows(work: Path, case_path: Path, engines: list[str], steps: int
     with batch.start("2. the 46-disc compression: reference", live=False):
         time_ref()
     rows = [{"engine": "reference", "option": "", "us_per_step": min(ref)}]
-    for eng, ad, opts, missing in _external_engines(engines):
+    for eng, ad, opts, missing in external_engines(engines):
         if missing is not None:
-            rows.append({"engine": eng, "option": _option(opts), "us_per_step": float("nan"), "note": str(missing)})
+            rows.append({"engine": eng, "option": option_text(opts), "us_per_step": float("nan"), "note": str(missing)})
             continue
         # 16000 steps between the two runs, best of three each
-        with batch.start(f"2. the 46-disc compression: {eng} {_option(opts)}".rstrip(), live=False):
-            us, startup = _difference_timing(ad, opts, lambda k: compression_case(work, case_path, k * case.dt),
+        with batch.start(f"2. the 46-disc compression: {eng} {option_text(opts)}".rstrip(), live=False):
+            us, startup = difference_timing(ad, opts, lambda k: compression_case(work, case_path, k * case.dt),
                                              (2000, 18000), work / f"{eng}{opts.get('np', '')}", 3)
-            rows.append({"engine": eng, "option": _option(opts), "us_per_step": us, "startup_s": startup})
+            rows.append({"engine": eng, "option": option_text(opts), "us_per_step": us, "startup_s": startup})
             log(f"  {eng} {opts}: {us:.2f} us/step")
             time_ref()
     rows[0]["us_per_step"] = min(ref)
@@ -221,8 +223,8 @@ def whole_process_rows(work: Path, case_path: Path, engines, log=print, batch=No
         once({})
         rows.append({"what": "reference, warm cache", "wall_s": min(once({}) for _ in range(3))})
     log(f"  whole process, {rows[-1]['what']}: {rows[-1]['wall_s']:.2f} s")
-    for eng, ad, opts, missing in _external_engines(engines):
-        if missing is not None or _option(opts) not in BASE_OPTIONS:      # serial, the base configuration only
+    for eng, ad, opts, missing in external_engines(engines):
+        if missing is not None or option_text(opts) not in BASE_OPTIONS:      # serial, the base configuration only
             continue
         with batch.start(f"2. whole process: {eng}", live=False):
             best = min(ad.run_one(case, work / f"whole_{eng}", case_text=dump_toml(case.raw), **opts)["engine_run"]
@@ -288,12 +290,15 @@ path, steps = sys.argv[1], int(sys.argv[2])
 rss0 = status_mb("VmRSS")                          # the interpreter, numpy, numba, before the case
 case = load_case(path)
 sim = Simulation(case)
+if sys.argv[3:] == ["stage"]:                      # the first stage's walls (servo sides, moving platen)
+    sim.set_wall_motions(case.stages[0].walls)
 sim.advance(200)
 t0 = time.perf_counter()
 sim.advance(steps)
 dt = time.perf_counter() - t0
 n = sim.n
 print(json.dumps({"N": n, "us_per_step": 1e6 * dt / steps, "ns_per_particle_step": 1e9 * dt / steps / n,
+                  "threads": sim.threads, "kernel": "threaded" if sim.threaded else "serial",
                   "contacts": int(sim.energies()["n_contacts"]),
                   "maxrss_MB": status_mb("VmHWM"), "base_MB": rss0}))
 """
@@ -321,16 +326,16 @@ def scaling_rows(sizes, work: Path, engines=("liggghts",), log=print, extra_step
         rows.append(r)
         item.finish()
         log(f"  reference N = {n}: {r['ns_per_particle_step']:.1f} ns/particle-step, peak RSS {r['maxrss_MB']:.0f} MB")
-        for eng, ad, opts, missing in _external_engines(engines, only=("liggghts",)):
+        for eng, ad, opts, missing in external_engines(engines, only=("liggghts",)):
             if missing is not None:
                 continue
             # steps between the two run lengths: a few seconds of LIGGGHTS (~50 ns per particle-step), so
             # that the start-up's scatter (0.1 s) does not show in the difference
             extra = extra_steps or max(200, int(5e7 / n))
-            with batch.start(f"3. scaling: {eng} {_option(opts)} N = {n}".replace("  ", " "), live=False):
-                us, _ = _difference_timing(ad, opts, lambda k: scaling_case(n, work, duration=k * 1e-4),
+            with batch.start(f"3. scaling: {eng} {option_text(opts)} N = {n}".replace("  ", " "), live=False):
+                us, _ = difference_timing(ad, opts, lambda k: scaling_case(n, work, duration=k * 1e-4),
                                            (100, 100 + extra), work / f"scale{n}_{eng}{opts.get('np', '')}", 2)
-            rows.append({"engine": eng, "option": _option(opts), "N": n, "us_per_step": us,
+            rows.append({"engine": eng, "option": option_text(opts), "N": n, "us_per_step": us,
                          "ns_per_particle_step": 1e3 * us / n})
             log(f"  {eng} {opts} N = {n}: {rows[-1]['ns_per_particle_step']:.1f} ns/particle-step")
     # memory per disc, marginal: what the larger assembly's process holds more, per extra disc (the
@@ -355,14 +360,14 @@ def dense_rows(work: Path, case_path: Path, engines, log=print, steps: int = 100
         us = min(time_steps(case, steps)[0] for _ in range(3))
     rows = [{"engine": "reference", "option": "", "N": n, "us_per_step": us, "ns_per_particle_step": 1e3 * us / n}]
     log(f"  reference, {case_path.name}: {rows[-1]['ns_per_particle_step']:.1f} ns/particle-step")
-    for eng, ad, opts, missing in _external_engines(engines, only=("liggghts",)):
+    for eng, ad, opts, missing in external_engines(engines, only=("liggghts",)):
         if missing is not None:
             continue
-        with batch.start(f"4. {case_path.name}: {eng} {_option(opts)}".rstrip(), live=False):
-            us, _ = _difference_timing(ad, opts, lambda k: compression_case(work, case_path, k * case.dt, tag),
+        with batch.start(f"4. {case_path.name}: {eng} {option_text(opts)}".rstrip(), live=False):
+            us, _ = difference_timing(ad, opts, lambda k: compression_case(work, case_path, k * case.dt, tag),
                                        (200, 200 + extra_steps),
                                        work / f"dense_{case_path.stem}_{eng}{opts.get('np', '')}", 2)
-        rows.append({"engine": eng, "option": _option(opts), "N": n, "us_per_step": us,
+        rows.append({"engine": eng, "option": option_text(opts), "N": n, "us_per_step": us,
                      "ns_per_particle_step": 1e3 * us / n})
         log(f"  {eng} {opts}, {case_path.name}: {rows[-1]['ns_per_particle_step']:.1f} ns/particle-step")
     return rows
@@ -428,20 +433,24 @@ def _yes(ok: bool) -> str:
 
 def measurements(engines, sizes, dense: bool) -> int:
     """How many measurements ``run_bench`` makes (the count of its progress lines)."""
-    ext = [(e, o) for e, _, o, missing in _external_engines(list(engines)) if missing is None]
+    ext = [(e, o) for e, _, o, missing in external_engines(list(engines)) if missing is None]
     lig = sum(e == "liggghts" for e, _ in ext)
     return 1 + (1 + len(ext)) + (2 + sum(not o for _, o in ext)) + len(sizes) * (1 + lig) + (1 + lig) * dense
 
 
 def run_bench(out: Path, case_path: Path, steps: int = 20000, engines=("reference", "yade", "liggghts"),
-              sizes=(1000, 10000, 100000), log=print, dense_case: Path | None = None, quiet: bool = False) -> dict:
+              sizes=(1000, 10000, 100000), log=print, dense_case: Path | None = None, quiet: bool = False,
+              issue18: str = "full") -> dict:
     """Every section into ``out`` (bench.md, bench.json, bench_scaling.png; runs under ``out/work``):
     sections 1-2 on the compression of ``case_path`` (biaxial46), section 4 on ``dense_case``
-    (biaxial10k; None: no section 4). ``quiet``: no progress lines (none either when stderr is not a
-    terminal); the timed runs themselves draw none."""
+    (biaxial10k; None: no section 4), then issue 18's (``crossdem.bench_targets``: ``issue18`` 'full',
+    'quick' or 'none'). ``quiet``: no progress lines (none either when stderr is not a terminal); the
+    timed runs themselves draw none."""
+    from . import bench_targets
     out.mkdir(parents=True, exist_ok=True)
     work = out / "work"
     work.mkdir(exist_ok=True)
+    machine_start = bench_targets.machine()
     machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
                f"Python {platform.python_version()}, numba {__import__('numba').__version__}")
     batch = Batch(measurements(engines, sizes, dense_case is not None), quiet=quiet)
@@ -458,15 +467,21 @@ def run_bench(out: Path, case_path: Path, steps: int = 20000, engines=("referenc
         log(f"4. the biaxial protocol at 10,000 discs ({dense_case}; the preparation runs once, ~100 s)")
         dense_r = dense_rows(work, dense_case, [e for e in engines if e != "reference"], log, batch=batch)
     rows = targets(comp, whole, scale, effects, dense_r)
+    m18 = bench_targets.measure(work, case_path, issue18, sizes, log, [e for e in engines if e != "reference"])
+    rows18 = bench_targets.issue18_targets({**m18, "dense": dense_r, "compression": comp, "whole_process": whole})
+    machine_end = bench_targets.machine()
     report = {"machine": machine, "effects": effects, "compression": comp, "whole_process": whole,
               "scaling": scale, "dense": dense_r,
-              "targets": [{"target": a, "measured": b, "met": c} for a, b, c in rows]}
+              "targets": [{"target": a, "measured": b, "met": c} for a, b, c in rows],
+              "issue18": {"machine_start": machine_start, "machine_end": machine_end, "measurements": m18,
+                          "targets": [{"target": a, "measured": b, "met": c} for a, b, c in rows18]}}
     ref = next(r["us_per_step"] for r in comp if r["engine"] == "reference")
     report["ratios"] = {f"{r['engine']} {r.get('option', '')}".strip(): r["us_per_step"] / ref for r in comp
                         if r["engine"] != "reference" and r["us_per_step"] == r["us_per_step"]}
     md = ["# crossdem bench", "", f"Machine: {machine}", "", "## Targets", "", "| target | measured | met |",
           "|---|---|---|"]
     md += [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    md += ["", *bench_targets.markdown(machine_start, machine_end, rows18)]
     md += ["", "## 1. Cost of each effect (46-disc compression, phi = 30 deg, from the shared initial state)", "",
            "| variant | us/step | contacts at the end | the step computes |", "|---|---|---|---|"]
     md += [f"| {r['variant']} | {r['us_per_step']:.3f} | {r['contacts']} | {r['step_computes']} |" for r in effects]

@@ -4,6 +4,7 @@
     crossdem check CASE [--set key=value ...] [--engine E] [--show-step [STAGE]] [--force]
     crossdem engines [--json]
     crossdem bench [--out DIR] [--quiet]
+    crossdem warm [CASE ...] [--conventions SPEC]
     crossdem sweep CASE --out DIR [--axes dt,rate,count,form,precision] [--engines reference,yade] [--jobs N]
                    [--scheduler ADDRESS|local]
     crossdem stability --out DIR [--engines reference,yade,liggghts] [--cases PATTERN,...] [--quiet] [--jobs N]
@@ -101,6 +102,17 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--dense-case", default="cases/biaxial10k.toml",
                    help="the case of section 4 (default: cases/biaxial10k.toml)")
     b.add_argument("--quiet", action="store_true", help="no progress lines (none either when stderr is not a terminal)")
+    b.add_argument("--targets", default="full", choices=("full", "quick", "none"),
+                   help="issue 18's measurements: first runs, a new combination's compile, threads, 10^6 discs "
+                        "(full, default; quick: one small case, no 10^6; none)")
+    wm = sub.add_parser("warm", help="compile every kernel the shipped cases need (once per machine; setup.sh runs it)",
+                        description="Compile (into the kernel cache and numba's cache) the generated step of every "
+                                    "stage plan of each CASE, and the fixed kernels, so that a first run loads them.")
+    wm.add_argument("cases", nargs="*", metavar="CASE",
+                    help="case files (default: the shipped ones, cases/*.toml and cases/hard/*.toml of the current "
+                         "directory)")
+    wm.add_argument("--conventions", default="none", metavar="SPEC",
+                    help="also the steps in these engine conventions (yade, liggghts, name1,name2; default none)")
     st = sub.add_parser("stability", help="run the hard cases (cases/hard) on every engine: stable / refused / failed",
                         description="Run every hard case on every engine and write stability.csv, .md, .json, .png "
                                     "to --out. Exit 1 only if the reference fails a criterion, a check breaks or a "
@@ -425,8 +437,26 @@ def cmd_bench(args) -> int:
             return EXIT_BAD_INPUT
     run_bench(Path(args.out), Path(args.case), steps=args.steps, engines=[e for e in args.engines.split(",") if e],
               sizes=[int(n) for n in args.sizes.split(",") if n],
-              dense_case=None if args.no_dense else Path(args.dense_case), quiet=args.quiet)
+              dense_case=None if args.no_dense else Path(args.dense_case), quiet=args.quiet, issue18=args.targets)
     return EXIT_OK
+
+
+def cmd_warm(args) -> int:
+    from reference_dem.conventions import resolve
+    from .warm import shipped_cases, warm
+    paths = [Path(c) for c in args.cases] or shipped_cases()
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing or not paths:
+        _error(f"case file(s) {', '.join(missing)} not found" if missing else
+               f"no shipped case files (cases/*.toml) in {Path.cwd()}: run from the repository root or name them")
+        return EXIT_BAD_INPUT
+    try:
+        conventions = resolve(args.conventions, key="--conventions")
+    except CaseError as e:
+        _error(str(e))
+        return EXIT_BAD_INPUT
+    done = warm(paths, conventions)
+    return EXIT_FAILED if any(w.status == "failed" for w in done) else EXIT_OK
 
 
 def cmd_stability(args) -> int:
@@ -503,7 +533,7 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     command = {"reports": cmd_reports, "run": cmd_run, "check": cmd_check, "bench": cmd_bench,
                "compare": cmd_compare, "stability": cmd_stability, "stiffness": cmd_stiffness, "sweep": cmd_sweep,
-               "vtk": cmd_vtk, "engines": cmd_engines}[args.command]
+               "vtk": cmd_vtk, "engines": cmd_engines, "warm": cmd_warm}[args.command]
     with interrupts_raised():
         try:
             return command(args)

@@ -4,9 +4,12 @@ The skeleton below holds the loops and the integrator (C10 leapfrog, C11 servo) 
 named slots; each effect module (``reference_dem.effects``) fills the slots it needs with a few
 lines, so an effect the case does not list is not in the code at all: no branch, no zero-valued
 term. ``plan(case)`` says which effects (with their options) a case's step has; ``step_source(plan)``
-writes the module text; ``compile_step(plan)`` writes it to the kernel cache (keyed by a hash of
-the text) and imports it, so numba's on-disk cache makes a second start cheap. Parameter values are
-run-time arrays; only the set of effects shapes the code (``crossdem check CASE --show-step``).
+writes the module text; ``compile_step(plan)`` writes it to the kernel cache (``load_step``: keyed by a
+hash of the text and of the sources it imports) and imports it, so numba's on-disk cache makes a second
+start cheap (``crossdem warm`` fills both caches for the shipped cases at install). The module's contact
+code is one compiled function, ``contacts``, called by ``run_chunk`` each step and by ``forces``.
+Parameter values are run-time arrays; only the set of effects shapes the code (``crossdem check CASE
+--show-step``).
 
 Order of one step (C10, C11): servo velocities from F(n) -> kick v(n+1/2) = v(n-1/2) + dt a(n)
 -> drift x(n+1) -> walls move -> neighbour check -> forces F(n+1) at x(n+1) with v(n+1/2).
@@ -40,8 +43,8 @@ SLOTS = ("constants", "kick_constants",                                        #
          "release", "kinematics", "normal_elastic", "normal_viscous", "normal_limit",  # each contact
          "dissipative_share", "tangential_elastic", "slip_cap", "tangential_limit", "tangential_store",
          "tangential_viscous", "apply")
-__all__ = ["SLOTS", "Plan", "plan", "stage_plans", "step_source", "compile_step", "kernel_cache_dir", "N_PARAMS",
-           "N_ACC", "N_HIST", *INDEX]
+__all__ = ["SLOTS", "Plan", "plan", "stage_plans", "step_source", "compile_step", "load_step", "kernel_cache_dir",
+           "N_PARAMS", "N_ACC", "N_HIST", *INDEX]
 
 
 @dataclass(frozen=True)
@@ -184,16 +187,21 @@ def _pairs(pl: Plan) -> list[str]:
     # One pass over the pairs of the Verlet list (pair h joins pair_i[h] < nbr[h]), not row by row: the loop has
     # no branch on how many neighbours a disc has, so the processor can keep loads in flight (at 10^5 discs in a
     # gas, half the time of a row-by-row loop).
-    body = ["dx = pos[j, 0] - pos[i, 0]", "dy = pos[j, 1] - pos[i, 1]", "dist = np.sqrt(dx * dx + dy * dy)",
+    body = _pair_body(pl)
+    return ["# disc-disc contacts from the Verlet list; n from i to j. Indices read from arrays are made unsigned",
+            "# so that numba does not emit its negative-index wrap-around on every access (10 % of the loop).",
+            "for h in range(np.uint64(start[n])):", "    i = np.uint64(pair_i[h])", "    j = np.uint64(nbr[h])",
+            *indent(body)]
+
+
+def _pair_body(pl: Plan) -> list[str]:
+    """The force of pair h (discs i < j), added to both discs."""
+    return ["dx = pos[j, 0] - pos[i, 0]", "dy = pos[j, 1] - pos[i, 1]", "dist = np.sqrt(dx * dx + dy * dy)",
             "ri = rad[i]", "rj = rad[j]", "delta = ri + rj - dist", *_separation(pl, False),
             "nx = dx / dist", "ny = dy / dist", "vrx = vel[i, 0] - vel[j, 0]", "vry = vel[i, 1] - vel[j, 1]",
             *_slot(pl, "kinematics"), *_contact(pl, False),
             "force[i, 0] -= fx", "force[i, 1] -= fy", "force[j, 0] += fx", "force[j, 1] += fy",
             *_slot(pl, "apply")]
-    return ["# disc-disc contacts from the Verlet list; n from i to j. Indices read from arrays are made unsigned",
-            "# so that numba does not emit its negative-index wrap-around on every access (10 % of the loop).",
-            "for h in range(np.uint64(start[n])):", "    i = np.uint64(pair_i[h])", "    j = np.uint64(nbr[h])",
-            *indent(body)]
 
 
 def _walls(pl: Plan) -> list[str]:
@@ -218,6 +226,13 @@ def _clear(pl: Plan) -> tuple[list[str], list[str]]:
 
 def _disc_pass(pl: Plan) -> list[str]:
     """One pass over the discs per step: kick with F(n), drift, then clear the force arrays for F(n+1)."""
+    begin, body, end = disc_pass_parts(pl)
+    return [*begin, "for i in range(n):", *indent(body), *end]
+
+
+def disc_pass_parts(pl: Plan) -> tuple[list[str], list[str], list[str]]:
+    """The disc pass as (lines before the loop over the discs, the loop's body for disc i, lines after it); the
+    threaded kernel (``reference_dem.threads``) runs the same body over fixed blocks of discs."""
     terms = _slot(pl, "accel_y")
     ay = "ay = force[i, 1] * inv_m[i]" + "".join(t for t, _ in terms)
     kick = ["ax = force[i, 0] * inv_m[i]", line(ay, "; ".join(c for _, c in terms))]
@@ -230,10 +245,9 @@ def _disc_pass(pl: Plan) -> list[str]:
         kick += [line("alpha = torque[i] * inv_I[i]", "eq. (6)"), *_slot(pl, "spin_power"), "omega[i] += dt * alpha"]
         drift += ["theta[i] += dt * omega[i]", line("check += omega[i]", "a non-finite spin stops the run too")]
     clear_disc, _ = _clear(pl)
-    return [*_slot(pl, "pass_begin"), "check = 0.0", "moved = 0.0", "for i in range(n):",
-            "    # kick: v(n+1/2) = v(n-1/2) + dt F(n)/m", *indent(kick),
-            "    # drift: x(n+1) = x(n) + dt v(n+1/2)", *indent(drift),
-            "    # F(n) is spent: clear it for F(n+1)", *indent(clear_disc), *_slot(pl, "pass_end")]
+    return ([*_slot(pl, "pass_begin"), "check = 0.0", "moved = 0.0"],
+            ["# kick: v(n+1/2) = v(n-1/2) + dt F(n)/m", *kick, "# drift: x(n+1) = x(n) + dt v(n+1/2)", *drift,
+             "# F(n) is spent: clear it for F(n+1)", *clear_disc], _slot(pl, "pass_end"))
 
 
 def _servo(pl: Plan) -> list[str]:
@@ -304,12 +318,25 @@ _SIGNATURE_CHUNK = ("nsteps, p, pos, vel, theta, omega, force, torque, rad, inv_
                     "svmax, sscale, acc,\n              fdamp, tdamp, wdamp, wcand, wcount, wref" + _EXTRA)
 
 
+def _call(name: str, signature: str, indent_to: int) -> list[str]:
+    """``name(args)`` with the arguments of ``signature``, wrapped at 120 characters."""
+    out, cur = [], f"{name}("
+    args = [a.strip() for a in signature.split(",")]
+    for k, a in enumerate(args):
+        piece = a + (", " if k < len(args) - 1 else ")")
+        if len(cur) + len(piece) > 120 - indent_to:
+            out.append(cur.rstrip())
+            cur = " " * (len(name) + 1)
+        cur += piece
+    return out + [cur]
+
+
 def step_source(pl: Plan) -> str:
     consts = ["dt = p[P_DT]", *_slot(pl, "constants")]      # run-time parameters of the listed effects only
-    forces_body = _pairs(pl) + _walls(pl)
     clear_disc, clear_wall = _clear(pl)
-    forces = ["n = pos.shape[0]", "nw = wpoint.shape[0]", *consts, "for i in range(n):", *indent(clear_disc),
-              *clear_wall, *forces_body]
+    contacts = ["n = pos.shape[0]", "nw = wpoint.shape[0]", *consts, *_pairs(pl), *_walls(pl)]
+    forces = ["n = pos.shape[0]", "nw = wpoint.shape[0]", "for i in range(n):", *indent(clear_disc), *clear_wall,
+              *_call("contacts", _SIGNATURE_FORCES, 4)]
     step = [*_servo(pl), *_disc_pass(pl), *_wall_drift(pl), *clear_wall,
             "if not np.isfinite(check):", "    info[INFO_STATUS] = STATUS_NONFINITE", "    return step",
             f"if {_rebuild_test(pl)}:",
@@ -318,7 +345,7 @@ def step_source(pl: Plan) -> str:
             "        return step",
             "    build_wall_candidates(pos, rad, p[P_SKIN], wpoint, wnormal, wref, whist, wcand, wcount, p[P_KN],",
             "                          p[P_KT], acc)",
-            "# forces F(n+1) at x(n+1) with v(n+1/2)", *forces_body]
+            "# forces F(n+1) at x(n+1) with v(n+1/2)", *_call("contacts", _SIGNATURE_FORCES, 8)]
     chunk = ["n = pos.shape[0]", "nw = wpoint.shape[0]", *consts, *_slot(pl, "kick_constants"),
              "half_skin = 0.5 * p[P_SKIN]", "info[INFO_STATUS] = STATUS_OK", "for step in range(nsteps):",
              *indent(step), "return nsteps"]
@@ -334,18 +361,37 @@ def step_source(pl: Plan) -> str:
             "# reference then rounds differently from LIGGGHTS and YADE, and the same-start comparison of a dense",
             "# packing drifts apart about 30 times faster (6.5e-8 m instead of 2.2e-9 m after 0.05 s at phi = 15 deg).",
             "@njit(cache=True, error_model=\"numpy\")",
+            f"def contacts({_SIGNATURE_FORCES}):",
+            "    \"\"\"Adds the contact forces F(n+1) and torques at x(n+1) with v(n+1/2) to the cleared arrays; wforce: the",
+            "    force of the discs on each wall. Compiled once, called by run_chunk (each step) and forces().\"\"\"",
+            *indent(contacts), "", "",
+            "@njit(cache=True, error_model=\"numpy\")",
             f"def forces({_SIGNATURE_FORCES}):",
-            "    \"\"\"F(n+1) and torques at x(n+1) with v(n+1/2); wforce is the force of the discs on each wall.\"\"\"",
+            "    \"\"\"F(n+1) and torques at x(n+1) with v(n+1/2): the arrays cleared, then contacts() (the start-up, after",
+            "    a list grows).\"\"\"",
             *indent(forces), "", "",
             "@njit(cache=True, error_model=\"numpy\")",
             f"def run_chunk({_SIGNATURE_CHUNK}):",
             "    \"\"\"Advance up to nsteps steps. Returns the number of whole steps done; info[INFO_STATUS] says why "
-            "it stopped.",
-            "",
-            "    The force evaluation is written out here (the same text as forces()) so that one step is one loop",
-            "    over the discs and one over the contacts, with no call in between.\"\"\"",
+            "it stopped.\"\"\"",
             *indent(chunk)]
     return "\n".join(head) + "\n"
+
+
+def slot_lines(pl: Plan, name: str, wall: bool = False) -> list[str]:
+    """The lines the active effects contribute to one slot (for the threaded kernel, ``reference_dem.threads``)."""
+    return _slot(pl, name, wall)
+
+
+def skeleton_lines(pl: Plan) -> dict[str, list[str]]:
+    """The serial skeleton's pieces that the threaded kernel (``reference_dem.threads``) reuses unchanged."""
+    clear_disc, clear_wall = _clear(pl)
+    return {"contact": _contact(pl, False), "pair_body": _pair_body(pl), "separation": _separation(pl, False),
+            "walls": _walls(pl),
+            "clear_disc": clear_disc, "clear_wall": clear_wall, "servo": _servo(pl), "wall_drift": _wall_drift(pl),
+            "rebuild_test": [_rebuild_test(pl)], "imports": _imports() + _convention_imports(pl),
+            "constants": ["dt = p[P_DT]", *_slot(pl, "constants")], "kick_constants": _slot(pl, "kick_constants"),
+            "signature_forces": [_SIGNATURE_FORCES], "signature_chunk": [_SIGNATURE_CHUNK]}
 
 
 # ----------------------------------------------------------------------------- compile & cache
@@ -358,28 +404,50 @@ def kernel_cache_dir() -> Path:
 
 
 _LOADED: dict[str, object] = {}
+# the modules a generated step imports (and numba links into it): a change of any of them must give a new
+# cache file, since numba's on-disk cache of a step is keyed by the step's own file only
+_DEPENDS = ("neighbours.py", "walls.py", "conventions.py", "effects")
+_DEPENDS_HASH: list[str] = []
 
 
-def compile_step(pl: Plan):
-    """Import (compiling on first use) the generated module for this plan; returns the module."""
-    src = step_source(pl)
-    key = hashlib.sha256(src.encode()).hexdigest()[:16]
-    if key in _LOADED:
-        return _LOADED[key]
-    path = kernel_cache_dir() / f"step_{key}.py"
+def _depends_hash() -> str:
+    if not _DEPENDS_HASH:
+        here, h = Path(__file__).resolve().parent, hashlib.sha256()
+        for name in _DEPENDS:
+            for f in sorted((here / name).glob("*.py")) if (here / name).is_dir() else [here / name]:
+                h.update(f.name.encode() + b"\0" + f.read_bytes())
+        _DEPENDS_HASH.append(h.hexdigest())
+    return _DEPENDS_HASH[0]
+
+
+def load_step(src: str, pl: Plan, prefix: str = "step"):
+    """Import (compiling on first use) a generated module of text ``src`` for plan ``pl``; returns the module.
+
+    The file is ``<kernel_cache_dir>/<prefix>_<key>.py``, key = a hash of the text and of the sources the
+    step imports (``_DEPENDS``), so a changed kernel or dependency never meets a stale numba cache, and an
+    unchanged one is compiled once per machine (numba's on-disk cache next to it, or in NUMBA_CACHE_DIR)."""
+    key = hashlib.sha256((src + _depends_hash()).encode()).hexdigest()[:16]
+    name = f"crossdem_{prefix}_{key}"
+    if name in _LOADED:
+        return _LOADED[name]
+    path = kernel_cache_dir() / f"{prefix}_{key}.py"
     if not path.exists() or path.read_text() != src:
         tmp = path.with_suffix(f".tmp{os.getpid()}")
         tmp.write_text(src)
         os.replace(tmp, path)
-    name = f"crossdem_step_{key}"
     spec = importlib.util.spec_from_file_location(name, path)
     mod = importlib.util.module_from_spec(spec)
     sys.modules[name] = mod
     spec.loader.exec_module(mod)
     mod.SOURCE = src
     mod.PLAN = pl
-    _LOADED[key] = mod
+    _LOADED[name] = mod
     return mod
+
+
+def compile_step(pl: Plan):
+    """Import (compiling on first use) the generated serial step for this plan; returns the module."""
+    return load_step(step_source(pl), pl)
 
 
 def stage_plans(case, conventions=()) -> dict[str, Plan]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import sys
 import time
 
+import numba
 import numpy as np
 from numba import njit
 
@@ -18,11 +19,12 @@ from . import assemble as asm
 from . import runaway
 from . import effects
 from . import restart
+from . import threads as threading_
 from .errors import EngineFailedError
 from .conventions import n_hist as conventions_n_hist, resolve as conventions_of
 from .stages import StageReport, run_stage
 from .neighbours import (INFO_NEED_CELLS, INFO_NEED_PAIRS, INFO_STATUS, STATUS_GROW, STATUS_NONFINITE,
-                         build_verlet, build_wall_candidates)
+                         build_cross, build_verlet, build_wall_candidates)
 from .timestep import check_time_step
 from .walls import span
 
@@ -63,8 +65,10 @@ def _spring_energy(hist, n_rows, kn, kt, total_form, tangential):
 class Simulation:
     """State of one reference run. Arrays are allocated once; the step never allocates."""
 
-    def __init__(self, case, force_dt: bool = False, history: str = "keep", conventions=()):
-        """``history`` (a case whose particles come from a saved state, ``[particles] packing``): ``keep`` starts
+    def __init__(self, case, force_dt: bool = False, history: str = "keep", conventions=(), threads=None):
+        """``threads``: for N >= threads.THREADS_FROM the threaded kernel runs on this many threads (default
+        CROSSDEM_THREADS, else every core; the results are the same whatever the count).
+        ``history`` (a case whose particles come from a saved state, ``[particles] packing``): ``keep`` starts
         from the state's contact history and exact integrator state with a fresh clock and energy account,
         ``continue`` continues its clock and account too (a restart), ``reset`` starts from the whole-step
         velocities with no history (``reference_dem.restart``). ``self.history``: what this run did."""
@@ -75,6 +79,9 @@ class Simulation:
         p = case.particles
         n, nw = p.n, len(case.walls)
         self.n, self.nw = n, nw
+        self.threaded = n >= threading_.THREADS_FROM        # by N only: never by the thread count
+        self.threads = threading_.thread_count(threads) if self.threaded else 1
+        self.scratch = None
         self.pos = np.column_stack([p.x, p.y]).astype(np.float64)
         self.vel = np.column_stack([p.vx, p.vy]).astype(np.float64)
         self.omega = np.array(p.omega, dtype=np.float64)
@@ -154,6 +161,8 @@ class Simulation:
         self.hist2 = np.zeros((pairs, self.n_hist))
         self.cell_head = np.zeros(cells, dtype=np.int64)
         self.cell_next = np.zeros(n, dtype=np.int64)
+        if self.threaded:          # the transpose, pair outputs and block sums of the threaded kernel
+            self.scratch = threading_.Scratch(n, pairs, self.scratch.n_out if self.scratch is not None else 2)
 
     def _rebuild(self, at_step: int | None = None):
         while not build_verlet(self.pos, self.rad, self.case.skin, self.start, self.nbr, self.pair_i, self.hist,
@@ -171,6 +180,11 @@ class Simulation:
                     f"{hi[0]:.3g}] x [{lo[1]:.3g}, {hi[1]:.3g}] m ({self.info[INFO_NEED_CELLS]} neighbour cells "
                     f"for {self.n} discs; the farthest is disc {far}): the run blew up")
             self._alloc_lists(pairs, cells, keep=True)
+        if self.threaded:
+            s = self.scratch
+            build_cross(self.start, self.nbr, s.block, s.cross_h, s.cstart, s.tcstart, s.tclist,
+                        self.start2)
+            s.wstate[0] = 0.0
         build_wall_candidates(self.pos, self.rad, self.case.skin, self.wpoint, self.wnormal, self.wref, self.whist,
                               self.wcand, self.wcount, self.p[asm.P_KN], self.p[asm.P_KT], self.acc)
 
@@ -200,14 +214,23 @@ class Simulation:
         self.svmax = np.array(vmax, dtype=np.float64)
         self.sscale = np.array(scale, dtype=np.int64).reshape(len(scale), 4)
         self.plan = asm.plan(self.case, motions, self.conventions)
-        self.kernel = asm.compile_step(self.plan)
+        self.kernel = threading_.compile_threaded(self.plan) if self.threaded else asm.compile_step(self.plan)
+        if self.threaded:
+            self.scratch.size_outputs(self.kernel.N_OUT)
         self._call_chunk(0)          # compile (or load from numba's cache) now, not inside a timed stage
 
     def _forces(self):
         self.kernel.forces(self.p, self.pos, self.vel, self.omega, self.force, self.torque, self.rad, self.start,
                            self.nbr, self.pair_i, self.hist, self.wpoint, self.wnormal, self.wvel, self.wforce,
                            self.whist, self.acc, self.fdamp, self.tdamp, self.wdamp, self.wcand, self.wcount,
-                           *(getattr(self, name) for name in effects.ARRAYS))
+                           *(getattr(self, name) for name in effects.ARRAYS), *self._scratch_args())
+
+    def _scratch_args(self) -> tuple:
+        """The threaded kernel's own arguments (none for the serial one); sets numba's thread count."""
+        if not self.threaded:
+            return ()
+        numba.set_num_threads(self.threads)
+        return self.scratch.args()
 
     def _start_half_step(self):
         """v(-dt/2) = v(0) - a(0) dt/2 with a(0) from F(x(0), v(0)); then F(0) is evaluated again at x(0)
@@ -250,7 +273,7 @@ class Simulation:
             self.cell_head, self.cell_next, self.ref_pos, self.info, self.wpoint, self.wnormal, self.wvel,
             self.wvel_prev, self.wforce, self.whist, self.moving, self.servo, self.starget, self.sgain,
             self.svmax, self.sscale, self.acc, self.fdamp, self.tdamp, self.wdamp, self.wcand, self.wcount,
-            self.wref, *(getattr(self, name) for name in effects.ARRAYS))
+            self.wref, *(getattr(self, name) for name in effects.ARRAYS), *self._scratch_args())
 
     def advance(self, nsteps: int) -> None:
         """Advance nsteps steps (compiled); grows the lists if needed; raises EngineFailedError on blow-up."""
@@ -461,20 +484,20 @@ class Simulation:
 
 
 def run_case(case, out_dir, command=None, force_dt: bool = False, progress=None, case_text: str | None = None,
-             history: str = "keep", conventions=()):
+             history: str = "keep", conventions=(), threads=None):
     """Run all stages of a case into ``out_dir`` in the common result format. Returns the meta dict.
     ``history``: how a case from a saved state starts (``Simulation``); meta['history'] says what it did.
     ``conventions``: engine conventions reproduced (``reference_dem.conventions``; meta['conventions'])."""
-    import numba
     from . import __version__
     from .results import ENERGY_COLUMNS, RunWriter
     t_start = time.perf_counter()
     # raises TimeStepError before anything is written
-    sim = Simulation(case, force_dt=force_dt, history=history, conventions=conventions)
+    sim = Simulation(case, force_dt=force_dt, history=history, conventions=conventions, threads=threads)
     meta = {
         "case_name": case.name, "case_file": case.source, "case": case.raw,
         "engine": {"name": "reference", "version": __version__, "numba": numba.__version__,
-                   "numpy": np.__version__, "python": sys.version.split()[0]},
+                   "numpy": np.__version__, "python": sys.version.split()[0],
+                   "kernel": "threaded" if sim.threaded else "serial", "threads": sim.threads},
         "command": command if command is not None else sys.argv,
         "dt": case.dt, "dt_crit": sim.dt_crit, "n_particles": sim.n, "thickness": case.thickness,
         "density": case.density,
@@ -526,7 +549,7 @@ def _case_text(case) -> str:
 
 
 def run_protocol(case, out_dir, command=None, force_dt: bool = False, progress=None, case_text=None,
-                 history: str = "keep", conventions=()) -> dict:
+                 history: str = "keep", conventions=(), threads=None) -> dict:
     """Run a case; with branches: main stages into OUT/prepare, the saved state as OUT/initial_state.json,
     then each branch from that one state into OUT/<branch> (``history = 'keep'``: with its contact history and
     exact integrator state, as the paper's protocol; ``'reset'``: from whole-step velocities, no history).
@@ -537,9 +560,9 @@ def run_protocol(case, out_dir, command=None, force_dt: bool = False, progress=N
     out = Path(out_dir)
     if not case.branches:
         return {case.name: run_case(case, out, command, force_dt, progress, case_text, history=history,
-                                    conventions=conventions)}
+                                    conventions=conventions, threads=threads)}
     metas = {"prepare": run_case(case, out / "prepare", command, force_dt, progress, case_text, history=history,
-                                 conventions=conventions)}
+                                 conventions=conventions, threads=threads)}
     saved = [st for st in case.stages if st.save_state][-1]
     state_path = out / "initial_state.json"
     shutil.copyfile(out / "prepare" / f"state_{saved.name}.json", state_path)
@@ -548,5 +571,5 @@ def run_protocol(case, out_dir, command=None, force_dt: bool = False, progress=N
         bc = branch_case(case, b, state, state_path=state_path.resolve())
         from .case import dump_toml
         metas[b.name] = run_case(bc, out / b.name, command, force_dt, progress, dump_toml(bc.raw), history=history,
-                                 conventions=conventions)
+                                 conventions=conventions, threads=threads)
     return metas

@@ -203,3 +203,58 @@ def check_placement(x, y, r, walls, tol: float, check_pairs: bool = True) -> Non
     if i >= 0:
         raise CaseError(f"particles[{i}]", {"with": int(j), "overlap": float(overlap)},
                         f"discs overlapping by at most {tol:g} x the smaller radius (particles.overlap_tolerance)")
+
+
+# ----------------------------------------------------------------------------- dense packings at scale
+def dense_packing(n: int, seed: int = 1, r: float = 0.008, spread: float = 0.01, jitter: float = 0.001) -> dict:
+    """A dense packing of ``n`` discs for scale tests, in O(N) and deterministic from ``seed``: a triangular
+    lattice of spacing a = 2 r (rows along x, every other row shifted by a/2, about as many rows as columns),
+    each centre moved by up to ``jitter`` a, radii a/2 (1 + spread/3 - spread u), u uniform in [0, 1): about
+    half the lattice neighbours overlap, by at most ~spread a (a packing under load; area fraction ~0.89).
+    Four walls touch the outer discs (left, right, bottom, top). Returns a state document (``case.read_state``
+    format: particles with zero velocities, walls) any engine can start from; not a specimen prepared by a
+    protocol, but one with a dense packing's pairs and contacts per disc (about 3 and 1.5) at any N."""
+    from .case import STATE_FORMAT
+    rng = np.random.default_rng(seed)
+    a = 2.0 * r
+    ncol = max(2, int(math.ceil(math.sqrt(n * math.sqrt(3.0) / 2.0))))
+    k = np.arange(n)
+    row, col = k // ncol, k % ncol
+    x = a / 2 + col * a + (row % 2) * (a / 2) + jitter * a * rng.uniform(-1.0, 1.0, n)
+    y = a / 2 + row * a * math.sqrt(3.0) / 2 + jitter * a * rng.uniform(-1.0, 1.0, n)
+    rad = a / 2 * (1.0 + spread / 3 - spread * rng.uniform(0.0, 1.0, n))
+    width, height = (ncol + 0.5) * a, float(y.max() + a / 2)
+    walls = [{"name": "left", "point": [0.0, 0.0], "normal": [1.0, 0.0]},
+             {"name": "right", "point": [width, 0.0], "normal": [-1.0, 0.0]},
+             {"name": "bottom", "point": [0.0, 0.0], "normal": [0.0, 1.0]},
+             {"name": "top", "point": [0.0, height], "normal": [0.0, -1.0]}]
+    zero = [0.0] * n
+    return {"format": STATE_FORMAT, "case": f"dense{n}", "stage": "generated", "step": 0, "t": 0.0,
+            "particles": {"x": x.tolist(), "y": y.tolist(), "r": rad.tolist(), "vx": zero, "vy": zero, "omega": zero},
+            "walls": walls, "note": f"reference_dem.packing.dense_packing({n}, seed={seed}): jittered triangular "
+                                    f"lattice, a = {a:g} m, spread {spread:g}, jitter {jitter:g}"}
+
+
+def dense_compression(state_path: str, n: int, width: float, height: float, duration: float = 0.1) -> dict:
+    """The biaxial protocol's compression stage on a ``dense_packing`` state (a case as a raw dict): the effects
+    and stresses of cases/biaxial10k.toml (confining force 20 N per 0.128 m of height on servo sides, the top
+    platen at its strain rate 0.078 /s but at most its speed 0.14 m/s: beyond 10^4 discs the strain rate falls,
+    to 0.01 /s at 10^6, as the discs under the platen would otherwise move a skin's width every few steps;
+    phi = 30 deg, frictionless walls) but no gravity (the lattice carries no weight: under gravity its start
+    would be a collapse, not a compression), ``duration`` seconds."""
+    side = 20.0 * height / 0.128
+    # biaxial10k's gain 1e-3 m/(s N) at 10^4 discs; the wall's stiffness grows with its contacts (~sqrt(N))
+    servo = {"motion": "servo", "target_force": side, "gain": 1e-3 * math.sqrt(1e4 / max(n, 1)), "v_max": 0.1}
+    return {"case": {"name": f"dense{n}"}, "geometry": {"thickness": 0.01}, "material": {"density": 2650.0},
+            "particles": {"packing": str(state_path), "overlap_tolerance": 0.1},
+            "walls": [{"name": "left", "point": [0.0, 0.0], "normal": [1.0, 0.0]},
+                      {"name": "right", "point": [width, 0.0], "normal": [-1.0, 0.0]},
+                      {"name": "bottom", "point": [0.0, 0.0], "normal": [0.0, 1.0]},
+                      {"name": "top", "point": [0.0, height], "normal": [0.0, -1.0]}],
+            "effects": {"normal_spring": {"kn": 1.0e4},
+                        "tangential_spring": {"kt": 5.0e3, "lever": "contact_point"}, "dashpots": {"beta": 5.0e-4},
+                        "coulomb": {"phi_deg": 30.0}},
+            "time": {"dt": 1.0e-4}, "output": {"series_every": 1000000, "snapshot_every": 0},
+            "stages": [{"name": "compression", "duration": duration,
+                        "walls": {"left": servo, "right": dict(servo),
+                                  "top": {"motion": "velocity", "velocity": [0.0, -min(0.078 * height, 0.14)]}}}]}

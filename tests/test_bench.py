@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from crossdem import bench
+from crossdem import bench, bench_targets
 from reference_dem.case import case_from_dict, load_case
 from reference_dem.engine import Simulation
 
@@ -94,9 +94,26 @@ def test_targets_table_reads_the_measurements():
 
 def test_bench_writes_its_report(tmp_path):
     rep = bench.run_bench(tmp_path, BIAXIAL, steps=200, engines=("reference",), sizes=(300, 600),
-                          log=lambda *a: None, dense_case=None)
+                          log=lambda *a: None, dense_case=None, issue18="quick")
     md = (tmp_path / "bench.md").read_text()
     assert "## Targets" in md and "without servo walls" in md and "| reference |  | 600 |" in md
+    # issue 18's table: the machine named, every target a row, measured or "not measured" with the reason
+    i18 = rep["issue18"]
+    assert "## Targets of issue 18" in md and f"Machine: {i18['machine_start']['cpu']}" in md
+    assert len(i18["targets"]) == len(bench_targets.issue18_targets({})) + 2      # + the two 46-disc rows
+    met = {t["target"].split(":")[0].split(" (")[0]: t["met"] for t in i18["targets"]}
+    assert met["dense biaxial protocol at 10000 discs"] == "not measured: quick mode"
+    assert met["10^6 discs"].startswith("not measured: quick mode")
+    assert all(t["met"] in ("yes", "**no**") or t["met"].startswith("not measured: ") for t in i18["targets"])
+    m = i18["measurements"]
+    (first,) = m["first_run"]
+    assert first["case"].endswith("two_disc_impact.toml") and first["warm"]["rc"] == 0
+    assert first["warm"]["compile_s"] == 0.0 and first["warm"]["compiled"] == {}   # warm left nothing to compile
+    assert first["warm"]["stepping_s"] > 0 and m["warm"]["cases"] == 1
+    (nc,) = m["new_combination"]
+    assert {"run_chunk", "contacts", "forces"} <= set(nc["kernels"]) and nc["compile_s"] > 0
+    assert "rolling_resistance(cdt, pairs, |Fn| elastic)" in nc["effects"] and "servo walls" in nc["effects"]
+    assert [(r["scene"], r["threads"], r["N"]) for r in m["threads"]] == [("gas", 1, 600), ("gas", 2, 600)]
     assert (tmp_path / "bench_scaling.png").stat().st_size > 1000
     assert json.loads((tmp_path / "bench.json").read_text())["machine"] == rep["machine"]
     assert {r["N"] for r in rep["scaling"]} == {300, 600}
@@ -169,3 +186,46 @@ def test_cli_bench_names_the_missing_case_file_and_the_option(tmp_path, monkeypa
     err = capsys.readouterr().err
     assert "'cases/biaxial10k.toml' not found" in err and "--dense-case FILE" in err
     assert not (tmp_path / "b").exists()
+
+
+def test_issue18_targets_read_the_measurements():
+    """Each target met, missed or not measured (with the reason) from the measurements alone."""
+    gas = [{"scene": "gas", "threads": k, "N": 100000, "ns_per_particle_step": ns} for k, ns in ((1, 20.0), (2, 10.5))]
+    scale = [{"scene": "gas", "N": 1000, "ns_per_particle_step": 10.0, "maxrss_MB": 150.0, "bytes_per_disc": 1.6e5},
+             {"scene": "gas", "N": 1000000, "ns_per_particle_step": 14.0, "maxrss_MB": 900.0, "bytes_per_disc": 944.0}]
+    dense = [{"engine": "reference", "option": "", "N": 10000, "ns_per_particle_step": 25.0},
+             {"engine": "liggghts", "option": "np=2", "N": 10000, "ns_per_particle_step": 83.0}]
+    first = [{"case": "a.toml", "warm": {"wall_s": 1.2, "stepping_s": 0.2, "compile_s": 0.0, "rc": 0},
+              "cold": {"wall_s": 6.0}},
+             {"case": "b.toml", "warm": {"wall_s": 9.0, "stepping_s": 7.5, "compile_s": 0.0, "rc": 0},
+              "cold": {"wall_s": 15.0}}]
+    m = {"threads": gas, "scale": scale, "dense": dense, "first_run": first, "warm": {"wall_s": 40.0},
+         "new_combination": [{"compile_s": 2.1, "kernels": {"run_chunk": 2.1}}],
+         "compression": [{"engine": "reference", "us_per_step": 1.40}],
+         "whole_process": [{"what": "reference, warm cache", "wall_s": 0.7}],
+         "notes": {"dense threads": "no dense packing generator in this tree"}}
+    got = {t: (x, met) for t, x, met in bench_targets.issue18_targets(m)}
+    assert got["threads: 2 threads at least 1.8x faster than 1 at 10^5 discs (gas)"][1] == "yes"       # 1.90x
+    assert got["threads: 2 threads at least 1.8x faster than 1 at 10^5 discs (dense)"][1] == \
+        "not measured: no dense packing generator in this tree"
+    d4 = got["dense biaxial protocol at 10000 discs: at most 1/3 of LIGGGHTS np=2 per particle-step"]
+    assert d4[1] == "yes" and d4[0].startswith("the protocol's compression, section 4: 25.0 against 83.0 ns")
+    assert got["dense biaxial protocol at 100000 discs: at most 1/3 of LIGGGHTS np=2 per particle-step"][1] \
+        .startswith("not measured")
+    assert got["10^6 discs (gas): memory under 2 GB, per particle-step within 1.5x of 10^3 discs"][1] == "yes"
+    (fr,) = [k for k in got if k.startswith("first run")]
+    assert got[fr][1] == "yes" and "worst 1.50 s beyond stepping (b.toml)" in got[fr][0]    # 9.0 - 7.5
+    assert got["a new combination of effects compiles in under 3 s"][1] == "yes"
+    m["new_combination"].append({"compile_s": 15.0, "kernels": {}, "kernel": "threaded", "N": 10000})
+    nc = {t: (x, met) for t, x, met in bench_targets.issue18_targets(m)}[
+        "a new combination of effects compiles in under 3 s"]
+    assert nc[1] == "**no**" and nc[0].endswith("; the threaded step (N = 10000): 15.0 s")         # every kernel counts
+    m["new_combination"].pop()
+    assert got["46-disc compression kept at 1.43 us/step or better"][1] == "yes"
+    assert got["46-disc whole process (warm cache) kept at 0.62 s or better"][1] == "**no**"
+    gas[1]["ns_per_particle_step"] = 12.0                                              # 1.67x
+    first[0]["warm"]["compile_s"] = 0.5                                                # something was not warmed
+    m["new_combination"][0]["compile_s"] = 3.5
+    got = {t: met for t, _, met in bench_targets.issue18_targets(m)}
+    assert got["threads: 2 threads at least 1.8x faster than 1 at 10^5 discs (gas)"] == "**no**"
+    assert got[fr] == "**no**" and got["a new combination of effects compiles in under 3 s"] == "**no**"

@@ -13,9 +13,10 @@ from reference_dem.effects import (P_DT, P_SKIN, P_KN, P_KT, P_CN, P_CT, P_TANPH
 # reference then rounds differently from LIGGGHTS and YADE, and the same-start comparison of a dense
 # packing drifts apart about 30 times faster (6.5e-8 m instead of 2.2e-9 m after 0.05 s at phi = 15 deg).
 @njit(cache=True, error_model="numpy")
-def forces(p, pos, vel, omega, force, torque, rad, start, nbr, pair_i, hist, wpoint, wnormal, wvel, wforce, whist,
+def contacts(p, pos, vel, omega, force, torque, rad, start, nbr, pair_i, hist, wpoint, wnormal, wvel, wforce, whist,
            acc, fdamp, tdamp, wdamp, wcand, wcount, troll):
-    """F(n+1) and torques at x(n+1) with v(n+1/2); wforce is the force of the discs on each wall."""
+    """Adds the contact forces F(n+1) and torques at x(n+1) with v(n+1/2) to the cleared arrays; wforce: the
+    force of the discs on each wall. Compiled once, called by run_chunk (each step) and forces()."""
     n = pos.shape[0]
     nw = wpoint.shape[0]
     dt = p[P_DT]
@@ -24,18 +25,6 @@ def forces(p, pos, vel, omega, force, torque, rad, start, nbr, pair_i, hist, wpo
     cn = p[P_CN]
     ct = p[P_CT]
     tanphi = p[P_TANPHI]
-    for i in range(n):
-        force[i, 0] = 0.0
-        force[i, 1] = 0.0
-        torque[i] = 0.0
-        fdamp[i, 0] = 0.0
-        fdamp[i, 1] = 0.0
-        tdamp[i] = 0.0
-    for w in range(nw):
-        wforce[w, 0] = 0.0
-        wforce[w, 1] = 0.0
-        wdamp[w, 0] = 0.0
-        wdamp[w, 1] = 0.0
     # disc-disc contacts from the Verlet list; n from i to j. Indices read from arrays are made unsigned
     # so that numba does not emit its negative-index wrap-around on every access (10 % of the loop).
     for h in range(np.uint64(start[n])):
@@ -143,14 +132,34 @@ def forces(p, pos, vel, omega, force, torque, rad, start, nbr, pair_i, hist, wpo
 
 
 @njit(cache=True, error_model="numpy")
+def forces(p, pos, vel, omega, force, torque, rad, start, nbr, pair_i, hist, wpoint, wnormal, wvel, wforce, whist,
+           acc, fdamp, tdamp, wdamp, wcand, wcount, troll):
+    """F(n+1) and torques at x(n+1) with v(n+1/2): the arrays cleared, then contacts() (the start-up, after
+    a list grows)."""
+    n = pos.shape[0]
+    nw = wpoint.shape[0]
+    for i in range(n):
+        force[i, 0] = 0.0
+        force[i, 1] = 0.0
+        torque[i] = 0.0
+        fdamp[i, 0] = 0.0
+        fdamp[i, 1] = 0.0
+        tdamp[i] = 0.0
+    for w in range(nw):
+        wforce[w, 0] = 0.0
+        wforce[w, 1] = 0.0
+        wdamp[w, 0] = 0.0
+        wdamp[w, 1] = 0.0
+    contacts(p, pos, vel, omega, force, torque, rad, start, nbr, pair_i, hist, wpoint, wnormal, wvel, wforce, whist,
+             acc, fdamp, tdamp, wdamp, wcand, wcount, troll)
+
+
+@njit(cache=True, error_model="numpy")
 def run_chunk(nsteps, p, pos, vel, theta, omega, force, torque, rad, inv_m, inv_I,
               start, nbr, pair_i, hist, start2, nbr2, hist2, cell_head, cell_next, ref_pos, info,
               wpoint, wnormal, wvel, wvel_prev, wforce, whist, moving, servo, starget, sgain, svmax, sscale, acc,
               fdamp, tdamp, wdamp, wcand, wcount, wref, troll):
-    """Advance up to nsteps steps. Returns the number of whole steps done; info[INFO_STATUS] says why it stopped.
-
-    The force evaluation is written out here (the same text as forces()) so that one step is one loop
-    over the discs and one over the contacts, with no call in between."""
+    """Advance up to nsteps steps. Returns the number of whole steps done; info[INFO_STATUS] says why it stopped."""
     n = pos.shape[0]
     nw = wpoint.shape[0]
     dt = p[P_DT]
@@ -238,108 +247,6 @@ def run_chunk(nsteps, p, pos, vel, theta, omega, force, torque, rad, inv_m, inv_
             build_wall_candidates(pos, rad, p[P_SKIN], wpoint, wnormal, wref, whist, wcand, wcount, p[P_KN],
                                   p[P_KT], acc)
         # forces F(n+1) at x(n+1) with v(n+1/2)
-        # disc-disc contacts from the Verlet list; n from i to j. Indices read from arrays are made unsigned
-        # so that numba does not emit its negative-index wrap-around on every access (10 % of the loop).
-        for h in range(np.uint64(start[n])):
-            i = np.uint64(pair_i[h])
-            j = np.uint64(nbr[h])
-            dx = pos[j, 0] - pos[i, 0]
-            dy = pos[j, 1] - pos[i, 1]
-            dist = np.sqrt(dx * dx + dy * dy)
-            ri = rad[i]
-            rj = rad[j]
-            delta = ri + rj - dist
-            if delta <= 0.0:                                 # C12: in contact while overlap > 0
-                if hist[h, H_OUT_OV] > 0.0:
-                    acc[A_BREAK] += 0.5 * hist[h, H_FT] * hist[h, H_FT] / kt
-                    hist[h, H_FT] = 0.0
-                    hist[h, H_OUT_FN] = 0.0
-                    hist[h, H_OUT_FT] = 0.0
-                    hist[h, H_OUT_OV] = 0.0
-                continue
-            nx = dx / dist
-            ny = dy / dist
-            vrx = vel[i, 0] - vel[j, 0]
-            vry = vel[i, 1] - vel[j, 1]
-            ci = (ri - 0.5 * delta)
-            cj = (rj - 0.5 * delta)
-            wsum = omega[i] * ci + omega[j] * cj
-            vn = vrx * nx + vry * ny                         # overlap rate, > 0 when approaching
-            fe = kn * delta                                  # C8: spring on the total overlap
-            fn = fe + cn * vn                                # eq. (3): normal dashpot
-            if fn < 0.0:                                     # C9: never tensile
-                fn = 0.0
-            fdn = fn - fe                                    # what the dashpot (and the clip) applies
-            fdt = 0.0
-            vt = vrx * (-ny) + vry * nx + wsum               # tangential relative velocity
-            ft0 = hist[h, H_FT]
-            ft = ft0 + kt * vt * dt                          # eq. (2): incremental tangential spring
-            cap = tanphi * fn                                # slip law: Fn tan(phi) (+ C) (C9)
-            if abs(ft) > cap:
-                ft = cap if ft > 0.0 else -cap               # elastic part (the history) rescaled to the cap
-                # dissipated = work done on the spring over the step - change of its stored energy
-                acc[A_SLIP] += 0.5 * (ft0 + ft) * vt * dt - 0.5 * (ft * ft - ft0 * ft0) / kt
-                hist[h, H_FT] = ft
-            else:
-                hist[h, H_FT] = ft
-                fdt = ct * vt                                    # eq. (4): tangential dashpot, while sticking
-                ft += fdt
-            hist[h, H_OUT_FN] = fn
-            hist[h, H_OUT_FT] = ft
-            hist[h, H_OUT_OV] = delta
-            fx = fn * nx - ft * ny                           # force on j
-            fy = fn * ny + ft * nx
-            force[i, 0] -= fx
-            force[i, 1] -= fy
-            force[j, 0] += fx
-            force[j, 1] += fy
-            torque[i] -= ci * ft                             # eq. (6)
-            torque[j] -= cj * ft
-            dfx = fdn * nx - fdt * ny
-            dfy = fdn * ny + fdt * nx
-            fdamp[i, 0] -= dfx
-            fdamp[i, 1] -= dfy
-            fdamp[j, 0] += dfx
-            fdamp[j, 1] += dfy
-            tdamp[i] -= ci * fdt
-            tdamp[j] -= cj * fdt
-        # disc-wall contacts, over the candidates within r + skin: i = disc, j = wall, n from the disc to the wall
-        for c in range(wcount[0]):
-            i = np.uint64(wcand[c, 0])
-            w = np.uint64(wcand[c, 1])
-            h = i * np.uint64(nw) + w
-            delta = rad[i] - ((pos[i, 0] - wpoint[w, 0]) * wnormal[w, 0] + (pos[i, 1] - wpoint[w, 1]) * wnormal[w, 1])
-            if delta <= 0.0:                                 # C12: in contact while overlap > 0
-                if whist[h, H_OUT_OV] > 0.0:
-                    whist[h, H_OUT_FN] = 0.0
-                    whist[h, H_OUT_FT] = 0.0
-                    whist[h, H_OUT_OV] = 0.0
-                continue
-            nx = -wnormal[w, 0]
-            ny = -wnormal[w, 1]
-            vrx = vel[i, 0] - wvel[w, 0]
-            vry = vel[i, 1] - wvel[w, 1]
-            vn = vrx * nx + vry * ny                         # overlap rate, > 0 when approaching
-            fe = kn * delta                                  # C8: spring on the total overlap
-            fn = fe + cn * vn                                # eq. (3): normal dashpot
-            if fn < 0.0:                                     # C9: never tensile
-                fn = 0.0
-            fdn = fn - fe                                    # what the dashpot (and the clip) applies
-            fdt = 0.0
-            ft = 0.0
-            whist[h, H_OUT_FN] = fn
-            whist[h, H_OUT_FT] = ft
-            whist[h, H_OUT_OV] = delta
-            fx = fn * nx - ft * ny                           # force on j
-            fy = fn * ny + ft * nx
-            force[i, 0] -= fx
-            force[i, 1] -= fy
-            wforce[w, 0] += fx
-            wforce[w, 1] += fy
-            dfx = fdn * nx - fdt * ny
-            dfy = fdn * ny + fdt * nx
-            fdamp[i, 0] -= dfx
-            fdamp[i, 1] -= dfy
-            wdamp[w, 0] += dfx
-            wdamp[w, 1] += dfy
+        contacts(p, pos, vel, omega, force, torque, rad, start, nbr, pair_i, hist, wpoint, wnormal, wvel, wforce,
+                 whist, acc, fdamp, tdamp, wdamp, wcand, wcount, troll)
     return nsteps
