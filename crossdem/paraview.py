@@ -30,9 +30,16 @@ extent projected on it; for a segment wall the segment itself, from its first en
 to its second, where ``adapters.external.walls_at`` puts it (turned by the row's ``wall_<w>_angle``
 since the first row, carried by the point). The series row is the one at the snapshot's step, else the
 nearest (field data ``series_step`` says which).
+
+Speed: the particles and contacts are cut per snapshot once, as numpy arrays
+(``reference_dem.measure.tables_by_snapshot``), and a run of ``SPLIT_AT`` snapshots or more is written by two
+processes (``crossdem.figures.on_two_cores``: a forked child writes every second snapshot); the files are
+the same bytes either way (tests/test_paraview.py), and vtk's own writer still takes ~1.5 ms a file.
 """
 from __future__ import annotations
 
+import functools
+import importlib
 import os
 import re
 import xml.etree.ElementTree as ET
@@ -43,13 +50,19 @@ import numpy as np
 
 from reference_dem.errors import ResultError
 from reference_dem.fileio import atomic_text, temp_path
-from reference_dem.results import load_run
+from reference_dem.measure import tables_by_snapshot
+from reference_dem.results import CONTACT_COLUMNS, PARTICLE_COLUMNS, load_run
+
+from .figures import on_two_cores
 
 PVD_NAME = "run.pvd"
 VTK_DIR = "vtk"
 PARTS = ("discs", "contacts", "walls")
 SLIDING_RTOL = 1e-9           # |ft| within this of the Coulomb cap counts as sliding
 VTK_VERTEX, VTK_LINE = 1, 3
+VTK_MODULES = ("vtkmodules.util.numpy_support", "vtkmodules.vtkCommonCore", "vtkmodules.vtkCommonDataModel",
+               "vtkmodules.vtkIOXML")
+SPLIT_AT = 16                 # from this many snapshots on, write_run shares them out (figures.on_two_cores)
 _OURS = re.compile(r"^(discs|contacts|walls)_\d+\.vtu$|^(particles|contacts)_\d+\.vtk$")  # ours, legacy ones too
 
 
@@ -64,10 +77,19 @@ class Written:
 # ----------------------------------------------------------------------------- fields
 def contact_vectors(contacts):
     """(normal n, tangent t = n rotated +90 deg, force F = fn n + ft t on j), each (m, 2)."""
-    n = contacts[["nx", "ny"]].to_numpy(float)
+    n = np.column_stack([_col(contacts, "nx"), _col(contacts, "ny")])
     t = np.column_stack([-n[:, 1], n[:, 0]])
-    f = contacts["fn"].to_numpy(float)[:, None] * n + contacts["ft"].to_numpy(float)[:, None] * t
+    f = _col(contacts, "fn")[:, None] * n + _col(contacts, "ft")[:, None] * t
     return n, t, f
+
+
+def _col(table, name: str, dtype=float) -> np.ndarray:
+    """Column ``name`` of a DataFrame or of a dict of arrays (``write_run``'s per-snapshot tables) as an array."""
+    return np.asarray(table[name], dtype=dtype)
+
+
+def _len(table) -> int:
+    return len(table) if not isinstance(table, dict) else len(next(iter(table.values())))
 
 
 def disc_loads(particles, contacts, lever: str = "radius"):
@@ -76,20 +98,21 @@ def disc_loads(particles, contacts, lever: str = "radius"):
     Sums the contacts of one snapshot: F on j, -F on i, torque -c ft on both (c = r, or r - overlap/2
     for ``lever = "contact_point"``); coordination counts the contacts with fn > 0.
     """
-    r = particles["r"].to_numpy(float)
-    n_d = len(particles)
+    r = _col(particles, "r")
+    n_d = _len(particles)
     force, torque = np.zeros((n_d, 2)), np.zeros(n_d)
     coord, count = np.zeros(n_d, dtype=np.int32), np.zeros(n_d, dtype=np.int32)
-    if len(contacts) == 0:
+    m = _len(contacts)
+    if m == 0:
         return force, torque, coord, count
     _, _, f = contact_vectors(contacts)
-    ft = contacts["ft"].to_numpy(float)
-    half = 0.5 * contacts["overlap"].to_numpy(float) if lever == "contact_point" else np.zeros(len(contacts))
-    carrying = (contacts["fn"].to_numpy(float) > 0.0).astype(np.int32)
-    jraw = contacts["j"].to_numpy()
+    ft = _col(contacts, "ft")
+    half = 0.5 * _col(contacts, "overlap") if lever == "contact_point" else np.zeros(m)
+    carrying = (_col(contacts, "fn") > 0.0).astype(np.int32)
+    jraw = np.asarray(contacts["j"])
     disc = jraw >= 0                                   # disc-disc rows; the others are disc-wall
     i, j = _rows(particles, contacts["i"]), _rows(particles, jraw[disc])
-    for idx, sel, sign in ((i, np.ones(len(contacts), dtype=bool), -1.0), (j, disc, 1.0)):
+    for idx, sel, sign in ((i, np.ones(m, dtype=bool), -1.0), (j, disc, 1.0)):
         np.add.at(force, idx, sign * f[sel])
         np.add.at(torque, idx, -(r[idx] - half[sel]) * ft[sel])
         np.add.at(coord, idx, carrying[sel])
@@ -99,41 +122,45 @@ def disc_loads(particles, contacts, lever: str = "radius"):
 
 def sliding_flags(contacts, effects: dict) -> np.ndarray:
     """1 where a contact is at its Coulomb cap (see the module docstring), 0 elsewhere or without coulomb."""
-    flags = np.zeros(len(contacts), dtype=np.uint8)
+    flags = np.zeros(_len(contacts), dtype=np.uint8)
     coulomb = effects.get("coulomb")
-    if coulomb is None or len(contacts) == 0:
+    if coulomb is None or len(flags) == 0:
         return flags
-    wall = contacts["j"].to_numpy() < 0
+    wall = np.asarray(contacts["j"]) < 0
     tan = np.where(wall, np.tan(np.radians(coulomb.get("wall_phi_deg", 0.0))),
                    np.tan(np.radians(coulomb["phi_deg"])))
     coh = np.where(wall, coulomb.get("wall_cohesion", 0.0), coulomb.get("cohesion", 0.0))
-    cap = tan * contacts["fn"].to_numpy(float) + coh
-    aft = np.abs(contacts["ft"].to_numpy(float))
+    cap = tan * _col(contacts, "fn") + coh
+    aft = np.abs(_col(contacts, "ft"))
     flags[(aft > 0.0) & (aft >= cap * (1.0 - SLIDING_RTOL))] = 1
     return flags
 
 
 def contact_segments(particles, contacts) -> np.ndarray:
     """(m, 2, 2): centre of i to centre of j, or for a wall to centre + (r - overlap) n."""
-    xy = particles[["x", "y"]].to_numpy(float)
-    r = particles["r"].to_numpy(float)
-    seg = np.zeros((len(contacts), 2, 2))
-    if len(contacts) == 0:
+    xy = np.column_stack([_col(particles, "x"), _col(particles, "y")])
+    r = _col(particles, "r")
+    seg = np.zeros((_len(contacts), 2, 2))
+    if len(seg) == 0:
         return seg
     n, _, _ = contact_vectors(contacts)
     i = _rows(particles, contacts["i"])
-    jraw = contacts["j"].to_numpy()
+    jraw = np.asarray(contacts["j"])
     seg[:, 0] = xy[i]
     wall = jraw < 0
-    seg[wall, 1] = xy[i[wall]] + (r[i[wall]] - contacts["overlap"].to_numpy(float)[wall])[:, None] * n[wall]
+    seg[wall, 1] = xy[i[wall]] + (r[i[wall]] - _col(contacts, "overlap")[wall])[:, None] * n[wall]
     seg[~wall, 1] = xy[_rows(particles, jraw[~wall])]
     return seg
 
 
 def _rows(particles, ids) -> np.ndarray:
     """The rows of ``particles`` holding the discs ``ids``."""
-    import pandas as pd
-    rows = pd.Index(particles["id"].to_numpy()).get_indexer(np.asarray(ids))
+    have, want = np.asarray(particles["id"]), np.asarray(ids)
+    rows = np.full(len(want), -1, dtype=np.intp)
+    if len(have):                                      # searchsorted: pandas' get_indexer costs 0.2 ms a call
+        order = np.argsort(have, kind="stable")
+        at = order[np.minimum(np.searchsorted(have, want, sorter=order), len(have) - 1)]
+        rows = np.where(have[at] == want, at, -1)
     if (rows < 0).any():
         raise ResultError(f"contacts.csv names disc(s) {sorted(set(np.asarray(ids)[rows < 0].tolist()))} "
                           f"that particles.csv lacks in the same snapshot")
@@ -143,8 +170,8 @@ def _rows(particles, ids) -> np.ndarray:
 def wall_segments(particles, walls: list, points: np.ndarray, ends: dict | None = None) -> np.ndarray:
     """(w, 2, 2): each plane's line (``points[k]``, normal of ``walls[k]``) over the discs' projected extent;
     a segment (``walls[k]`` of shape 'segment') from ``points[k]`` to ``ends[k]``, its second end point."""
-    xy = particles[["x", "y"]].to_numpy(float)
-    r = particles["r"].to_numpy(float)
+    xy = np.column_stack([_col(particles, "x"), _col(particles, "y")])
+    r = _col(particles, "r")
     seg = np.zeros((len(walls), 2, 2))
     for k, w in enumerate(walls):
         if w.get("shape", "plane") == "segment":
@@ -206,20 +233,13 @@ def _write(grid, path: Path) -> None:
             tmp.unlink()
 
 
-def _series_row(series, step: int):
-    steps = series["step"].to_numpy()
-    if len(steps) == 0:
-        raise ResultError("series.csv has no rows: no wall positions to draw")
-    return series.iloc[int(np.argmin(np.abs(steps - step)))]
-
-
-def _segment_ends(walls: list, srow, series) -> dict:
-    """Each segment wall's second end point at the series row ``srow`` (``adapters.external.walls_at``: turned
-    by its angle since the run's first row, carried by its point); {} for planes only."""
+def _segment_ends(walls: list, srow: int, series) -> dict:
+    """Each segment wall's second end point at the series row number ``srow`` (``adapters.external.walls_at``:
+    turned by its angle since the run's first row, carried by its point); {} for planes only."""
     if not any(w.get("shape", "plane") == "segment" for w in walls):
         return {}
     from adapters.external import walls_at
-    return {k: e["end"] for k, e in enumerate(walls_at(walls, srow, series.iloc[0])) if "end" in e}
+    return {k: e["end"] for k, e in enumerate(walls_at(walls, series.iloc[srow], series.iloc[0])) if "end" in e}
 
 
 def write_run(run_dir, allow_incomplete: bool = False) -> Written:
@@ -235,40 +255,52 @@ def write_run(run_dir, allow_incomplete: bool = False) -> Written:
     for f in vdir.iterdir():
         if _OURS.match(f.name):
             f.unlink()
-    empty_p, empty_c = run.particles.iloc[:0], run.contacts.iloc[:0]
-    by_p = {int(k): g for k, g in run.particles.groupby("snapshot")}
-    by_c = {int(k): g for k, g in run.contacts.groupby("snapshot")}
+    snap_p = tables_by_snapshot(run.particles, PARTICLE_COLUMNS[1:])     # numpy: a DataFrame per snapshot is slow
+    snap_c = tables_by_snapshot(run.contacts, CONTACT_COLUMNS[1:])
+    steps = run.series["step"].to_numpy()
+    if len(steps) == 0:
+        raise ResultError("series.csv has no rows: no wall positions to draw")
+    wcols = np.column_stack([run.series[f"wall_{w}_{c}"].to_numpy(float) for w in names for c in ("x", "y", "fx", "fy")]
+                            ).reshape(len(steps), len(names), 4) if names else np.zeros((len(steps), 0, 4))
     last = {float(t): int(k) for k, t in zip(run.snapshots.snapshot, run.snapshots.t)}   # t -> its last snapshot
-    entries = []
-    for row in run.snapshots.itertuples(index=False):
-        k, step, t = int(row.snapshot), int(row.step), float(row.t)
-        if last[t] != k:                                 # the same step again (periodic and stage end)
-            continue
-        p, c = by_p.get(k, empty_p), by_c.get(k, empty_c)
+    todo = [(int(k), int(step), float(t)) for k, step, t in
+            zip(run.snapshots.snapshot.tolist(), run.snapshots.step.tolist(), run.snapshots.t.tolist())
+            if last[float(t)] == int(k)]                 # a step snapshotted twice (periodic and stage end): the later
+
+    def write(k: int, step: int, t: float) -> None:
+        p, c = snap_p(k), snap_c(k)
         field = {"TimeValue": np.array([t]), "step": np.array([step], dtype=np.int64),
                  "snapshot": np.array([k], dtype=np.int64)}
         force, torque, coord, count = disc_loads(p, c, lever)
-        discs = _grid(p[["x", "y"]].to_numpy(float), VTK_VERTEX, 1,
-                      {"id": p["id"].to_numpy(np.int32), "radius": p["r"].to_numpy(float),
-                       "velocity": p[["vx", "vy"]].to_numpy(float), "spin": p["omega"].to_numpy(float),
-                       "theta": p["theta"].to_numpy(float), "force": force, "torque": torque,
+        discs = _grid(np.column_stack([_col(p, "x"), _col(p, "y")]), VTK_VERTEX, 1,
+                      {"id": _col(p, "id", np.int32), "radius": _col(p, "r"),
+                       "velocity": np.column_stack([_col(p, "vx"), _col(p, "vy")]), "spin": _col(p, "omega"),
+                       "theta": _col(p, "theta"), "force": force, "torque": torque,
                        "coordination": coord, "n_contacts": count}, {}, field)
         n, _, _ = contact_vectors(c)
         contacts = _grid(contact_segments(p, c).reshape(-1, 2), VTK_LINE, 2, {},
-                         {"i": c["i"].to_numpy(np.int32), "j": c["j"].to_numpy(np.int32),
-                          "fn": c["fn"].to_numpy(float), "ft": c["ft"].to_numpy(float), "normal": n,
-                          "overlap": c["overlap"].to_numpy(float), "sliding": sliding_flags(c, effects)}, field)
-        srow = _series_row(run.series, step)
-        points = np.array([[srow[f"wall_{w}_x"], srow[f"wall_{w}_y"]] for w in names], dtype=float).reshape(-1, 2)
-        wforce = np.array([[srow[f"wall_{w}_fx"], srow[f"wall_{w}_fy"]] for w in names], dtype=float).reshape(-1, 2)
+                         {"i": _col(c, "i", np.int32), "j": _col(c, "j", np.int32),
+                          "fn": _col(c, "fn"), "ft": _col(c, "ft"), "normal": n,
+                          "overlap": _col(c, "overlap"), "sliding": sliding_flags(c, effects)}, field)
+        srow = int(np.argmin(np.abs(steps - step)))      # the series row at the step, else the nearest
+        points, wforce = wcols[srow, :, 0:2], wcols[srow, :, 2:4]
         ends = _segment_ends(walls, srow, run.series)
         wgrid = _grid(wall_segments(p, walls, points, ends).reshape(-1, 2), VTK_LINE, 2, {},
                       {"force": wforce, "name_index": np.arange(len(walls), dtype=np.int32)},
-                      {**field, "series_step": np.array([int(srow["step"])], dtype=np.int64)})
+                      {**field, "series_step": np.array([int(steps[srow])], dtype=np.int64)})
         for part, grid in zip(PARTS, (discs, contacts, wgrid)):
-            name = f"{part}_{k:04d}.vtu"
-            _write(grid, vdir / name)
-            entries.append((t, PARTS.index(part), part, f"{VTK_DIR}/{name}"))
+            _write(grid, vdir / f"{part}_{k:04d}.vtu")
+
+    def write_every(items) -> None:
+        for item in items:
+            write(*item)
+    if len(todo) >= SPLIT_AT:                            # two halves, on two cores where there are two
+        for module in VTK_MODULES:                       # imported once, before on_two_cores forks
+            importlib.import_module(module)
+        on_two_cores([functools.partial(write_every, todo[0::2]), functools.partial(write_every, todo[1::2])])
+    else:
+        write_every(todo)
+    entries = [(t, PARTS.index(part), part, f"{VTK_DIR}/{part}_{k:04d}.vtu") for k, _, t in todo for part in PARTS]
     pvd = run_dir / PVD_NAME
     atomic_text(pvd, pvd_text(entries, names))
     size = pvd.stat().st_size + sum(f.stat().st_size for f in vdir.iterdir() if _OURS.match(f.name))

@@ -8,6 +8,7 @@ alike.
 """
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 
@@ -17,7 +18,7 @@ from reference_dem import quantities
 from reference_dem.fileio import atomic_json, atomic_text
 from reference_dem.specimen import POINT_NAMES, specimen_of_run
 
-from .figures import pyplot, save_figure
+from .figures import on_two_cores, pyplot, save_figure
 
 DPI = 110
 
@@ -48,19 +49,26 @@ def fig4(run, snaps: dict, path: Path, title: str):
     plt = pyplot()
     from matplotlib.collections import LineCollection, PatchCollection
     from matplotlib.patches import Circle
+    from reference_dem.measure import tables_by_snapshot
+    particles_of, contacts_of = tables_by_snapshot(run.particles), tables_by_snapshot(run.contacts)
     fig, axes = plt.subplots(2, 3, figsize=(11, 8))
-    fmax = max(float(run.snapshot(k)[1].fn.max()) if len(run.snapshot(k)[1]) else 1.0 for k in snaps.values())
+    fmax = max(float(contacts_of(k)["fn"].max()) if len(contacts_of(k)["fn"]) else 1.0 for k in snaps.values())
     walls = run.meta["walls"]
+    steps = run.series.step.to_numpy()
     for ax, (num, k) in zip(axes.flat, snaps.items()):
-        parts, cons = run.snapshot(k)
-        ax.add_collection(PatchCollection([Circle((x, y), r) for x, y, r in zip(parts.x, parts.y, parts.r)],
+        parts, cons = particles_of(k), contacts_of(k)
+        ax.add_collection(PatchCollection([Circle((x, y), r) for x, y, r in zip(parts["x"], parts["y"], parts["r"])],
                                           facecolor="0.92", edgecolor="0.6", lw=0.5))
-        pc = cons[(cons.j >= 0) & (cons.fn > 0)]
-        xy = parts.set_index("id")[["x", "y"]]
-        segs = [[xy.loc[i].to_numpy(), xy.loc[j].to_numpy()] for i, j in zip(pc.i, pc.j)]
-        ax.add_collection(LineCollection(segs, linewidths=0.3 + 4.0 * pc.fn.to_numpy() / fmax, colors="k"))
+        keep = (cons["j"] >= 0) & (cons["fn"] > 0)
+        order = np.argsort(parts["id"], kind="stable")
+        xy = np.column_stack([parts["x"], parts["y"]]).astype(float)[order]
+
+        def at(ids):
+            return xy[np.searchsorted(parts["id"], ids, sorter=order)]
+        segs = np.stack([at(cons["i"][keep]), at(cons["j"][keep])], axis=1)        # (m, 2, 2)
+        ax.add_collection(LineCollection(segs, linewidths=0.3 + 4.0 * cons["fn"][keep] / fmax, colors="k"))
         step = int(run.snapshots.step.iloc[k])
-        row = run.series.iloc[int(np.argmin(np.abs(run.series.step.to_numpy() - step)))]
+        row = run.series.iloc[int(np.argmin(np.abs(steps - step)))]
         xs = [row[f"wall_{w['name']}_x"] for w in walls if abs(w["normal"][0]) > 0.5]
         ys = [row[f"wall_{w['name']}_y"] for w in walls if abs(w["normal"][1]) > 0.5]
         if len(xs) == 2 and len(ys) == 2:
@@ -75,17 +83,35 @@ def fig4(run, snaps: dict, path: Path, title: str):
     save_figure(fig, path, dpi=DPI)
 
 
+def polar_bars(ax, centres, heights, width: float, **style):
+    """``ax.bar(centres, heights, width)`` on a polar axes as one PathCollection (one artist instead of one
+    Rectangle per bar; the same arcs: paths interpolated as ``bar`` does, the same limits and sticky r = 0)."""
+    from matplotlib.collections import PathCollection
+    from matplotlib.path import Path as MPath
+    codes = [MPath.MOVETO, MPath.LINETO, MPath.LINETO, MPath.LINETO, MPath.CLOSEPOLY]
+    lo, hi = centres - width / 2, centres + width / 2
+    paths = [MPath([(a, 0.0), (b, 0.0), (b, h), (a, h), (a, 0.0)], codes, _interpolation_steps=100)
+             for a, b, h in zip(lo, hi, heights)]
+    bars = PathCollection(paths, transform=ax.transData, **style)
+    bars.sticky_edges.y.append(0.0)
+    ax.add_collection(bars, autolim=False)
+    ax.update_datalim(np.column_stack([np.concatenate([lo, hi]), np.concatenate([np.zeros(len(lo)), heights])]))
+    ax.autoscale_view()
+    return bars
+
+
 def fig5(run, snaps: dict, path: Path, title: str, bins: int = 18):
     plt = pyplot()
     from reference_dem import measure
+    contacts_of = measure.tables_by_snapshot(run.contacts)
     fig, axes = plt.subplots(2, 3, figsize=(11, 7.5), subplot_kw={"projection": "polar"})
     for ax, (num, k) in zip(axes.flat, snaps.items()):
-        _, cons = run.snapshot(k)
+        cons = contacts_of(k)
         edges, counts = measure.direction_histogram(cons, bins=bins)
         width = math.radians(180.0 / bins)
         centres = np.radians(edges[:-1]) + width / 2
-        ax.bar(np.concatenate([centres, centres + math.pi]), np.concatenate([counts, counts]), width=width,
-               color="tab:orange", edgecolor="k", lw=0.4)
+        polar_bars(ax, np.concatenate([centres, centres + math.pi]), np.concatenate([counts, counts]), width,
+                    facecolor="tab:orange", edgecolor="k", linewidths=0.4)
         fab = measure.fabric(cons)
         ax.set_title(f"point {num} ({POINT_NAMES[num]})\na = {fab['a']:.2f}, "
                      f"theta_a = {fab['theta_a']:.0f} deg", fontsize=9)
@@ -122,10 +148,12 @@ def biaxial_report(case, out, metas: dict) -> dict:
         specs[b] = spec
         atomic_text(out / b / "measures.csv", m.measures.to_csv(index=False))
         atomic_text(out / b / "specimen.csv", spec.to_csv(index=False))
-    fig3(specs, points, out / "fig3_stress_strain.png")
-    for b, run in runs.items():
-        fig4(run, snaps[b], out / f"fig4_force_chains_{b}.png", b)
-        fig5(run, snaps[b], out / f"fig5_contact_directions_{b}.png", b)
+    jobs = [functools.partial(fig5, run, snaps[b], out / f"fig5_contact_directions_{b}.png", b)
+            for b, run in runs.items()]                        # the slowest first: on_two_cores shares them out
+    jobs += [functools.partial(fig4, run, snaps[b], out / f"fig4_force_chains_{b}.png", b) for b, run in runs.items()]
+    jobs.append(functools.partial(fig3, specs, points, out / "fig3_stress_strain.png"))
+    pyplot()                                                   # imported before on_two_cores forks
+    on_two_cores(jobs)
     prep_spec = specimen_of_run(load_run(out / "prepare"))
     summary = {}
     for b, m in measured.items():

@@ -49,17 +49,51 @@ UNIT_TOLERANCE = 1e-6          # |n| must be 1 within this for a wall normal pas
 # ----------------------------------------------------------------------------------------------
 # small helpers
 
-def _require(df: pd.DataFrame, cols, what: str) -> None:
-    missing = [c for c in cols if c not in df.columns]
+def _columns(df) -> list:
+    """The column names of a DataFrame or of a dict of equal-length arrays (``tables_by_snapshot``'s tables)."""
+    return list(df.columns) if isinstance(df, pd.DataFrame) else list(df)
+
+
+def _nrows(df) -> int:
+    return len(df) if isinstance(df, pd.DataFrame) else (len(next(iter(df.values()))) if df else 0)
+
+
+def _rows_where(df, keep: np.ndarray):
+    """The rows of ``df`` where ``keep`` (a DataFrame: index reset; a dict of arrays: the arrays cut)."""
+    if isinstance(df, pd.DataFrame):
+        return df[keep].reset_index(drop=True)
+    return {c: np.asarray(v)[keep] for c, v in df.items()}
+
+
+def tables_by_snapshot(df: pd.DataFrame, columns=None):
+    """``k -> {column: array}``: the rows of snapshot k of ``df`` (particles or contacts of a run) in their order,
+    as numpy arrays (none: empty arrays). Every function of this module that takes one snapshot's contacts or
+    particles takes such a table too; slicing a DataFrame per snapshot costs far more than the measurement."""
+    arrays = {c: df[c].to_numpy() for c in (columns if columns is not None else df.columns)}
+    snap = df["snapshot"].to_numpy()
+    order = np.argsort(snap, kind="stable")
+    keys, starts = np.unique(snap[order], return_index=True)
+    bounds = dict(zip(keys.tolist(), zip(starts.tolist(), starts[1:].tolist() + [len(snap)])))
+
+    def rows(k: int) -> dict:
+        a, b = bounds.get(k, (0, 0))
+        sel = order[a:b]
+        return {c: v[sel] for c, v in arrays.items()}
+    return rows
+
+
+def _require(df, cols, what: str) -> None:
+    have = _columns(df)
+    missing = [c for c in cols if c not in have]
     if missing:
-        raise ResultError(f"{what}: missing column(s) {missing}; columns present: {list(df.columns)}")
+        raise ResultError(f"{what}: missing column(s) {missing}; columns present: {have}")
 
 
-def _one_snapshot(df: pd.DataFrame, what: str):
+def _one_snapshot(df, what: str):
     """The single snapshot number of ``df`` (None without a ``snapshot`` column); several: ValueError."""
-    if "snapshot" not in df.columns or len(df) == 0:
+    if "snapshot" not in _columns(df) or _nrows(df) == 0:
         return None
-    snaps = pd.unique(df["snapshot"])
+    snaps = pd.unique(np.asarray(df["snapshot"]))
     if len(snaps) > 1:
         raise ValueError(f"{what}: rows of {len(snaps)} snapshots ({list(snaps[:5])}...); "
                          f"pass one snapshot (RunResult.snapshot(k))")
@@ -213,10 +247,10 @@ def force_carrying(contacts: pd.DataFrame, include_walls: bool = False) -> pd.Da
     contacts: DataFrame with at least ``j`` and ``fn``. Returns a new DataFrame (index reset).
     """
     _require(contacts, ["j", "fn"], "force_carrying")
-    keep = contacts["fn"].to_numpy() > 0.0
+    keep = np.asarray(contacts["fn"]) > 0.0
     if not include_walls:
-        keep &= contacts["j"].to_numpy() >= 0
-    return contacts[keep].reset_index(drop=True)
+        keep &= np.asarray(contacts["j"]) >= 0
+    return _rows_where(contacts, keep)
 
 
 def coordination_number(contacts: pd.DataFrame, n_particles: int, include_walls: bool = False) -> float:
@@ -230,7 +264,7 @@ def coordination_number(contacts: pd.DataFrame, n_particles: int, include_walls:
     if not n_particles > 0:
         raise ValueError(f"coordination_number: n_particles = {n_particles!r}: expected > 0")
     fc = force_carrying(contacts, include_walls=True)
-    wall = fc["j"].to_numpy() < 0
+    wall = np.asarray(fc["j"]) < 0
     n_c = int((~wall).sum())
     n_w = int(wall.sum()) if include_walls else 0
     return (2.0 * n_c + n_w) / n_particles
@@ -238,7 +272,8 @@ def coordination_number(contacts: pd.DataFrame, n_particles: int, include_walls:
 
 def _angles_deg(contacts: pd.DataFrame) -> np.ndarray:
     """Contact normal directions in [0, 180) deg."""
-    a = np.mod(np.degrees(np.arctan2(contacts["ny"].to_numpy(float), contacts["nx"].to_numpy(float))), 180.0)
+    a = np.mod(np.degrees(np.arctan2(np.asarray(contacts["ny"], dtype=float), np.asarray(contacts["nx"], dtype=float))),
+               180.0)
     a[a >= 180.0] -= 180.0        # np.mod(-tiny, 180) rounds to 180
     return a
 
@@ -303,15 +338,15 @@ def fabric(contacts: pd.DataFrame) -> dict:
     fc = force_carrying(contacts)
     keys = ("a", "theta_a", "a_n", "theta_n", "a_t", "theta_t", "mean_fn", "q_over_p_sff", "theta_sff",
             "q_over_p_sff_exact", "a_n_fourier", "theta_n_fourier", "a_t_fourier", "theta_t_fourier")
-    if len(fc) == 0:
+    if _nrows(fc) == 0:
         out = {k: float("nan") for k in keys}
         out.update(n_contacts=0, tensor=np.full((2, 2), np.nan), chi_n=np.full((2, 2), np.nan),
                    chi_t=np.full((2, 2), np.nan))
         return out
-    nx, ny = fc["nx"].to_numpy(float), fc["ny"].to_numpy(float)
+    nx, ny = np.asarray(fc["nx"], dtype=float), np.asarray(fc["ny"], dtype=float)
     norm = np.hypot(nx, ny)
     nx, ny = nx / norm, ny / norm
-    fn, ft = fc["fn"].to_numpy(float), fc["ft"].to_numpy(float)
+    fn, ft = np.asarray(fc["fn"], dtype=float), np.asarray(fc["ft"], dtype=float)
     nn = np.array([[nx * nx, nx * ny], [ny * nx, ny * ny]])            # (2, 2, N_c)
     nt = np.array([[nx * -ny, nx * nx], [ny * -ny, ny * nx]])          # n_i t_j, t = (-ny, nx)
     phi = nn.mean(axis=2)
@@ -336,7 +371,7 @@ def fabric(contacts: pd.DataFrame) -> dict:
     a_nf, theta_nf = _magnitude_direction(B)
     a_tf, theta_tf = _magnitude_direction(C)
     qp_exact = float(np.hypot(*(A + B + C)) / (2.0 + A @ B))
-    return {"n_contacts": int(len(fc)), "tensor": phi, "a": a, "theta_a": theta_a, "a_n": a_n,
+    return {"n_contacts": _nrows(fc), "tensor": phi, "a": a, "theta_a": theta_a, "a_n": a_n,
             "theta_n": theta_n, "a_t": a_t, "theta_t": theta_t, "chi_n": chi_n, "chi_t": chi_t,
             "mean_fn": mean_fn, "q_over_p_sff": qp_sff, "theta_sff": theta_s, "q_over_p_sff_exact": qp_exact,
             "a_n_fourier": a_nf, "theta_n_fourier": theta_nf, "a_t_fourier": a_tf, "theta_t_fourier": theta_tf}
@@ -379,27 +414,32 @@ def love_stress(contacts: pd.DataFrame, particles: pd.DataFrame, area: float, th
     _require(particles, ["id", "x", "y", "r"], "love_stress")
     if not area > 0.0 or not thickness > 0.0:
         raise ValueError(f"love_stress: area = {area!r}, thickness = {thickness!r}: expected both > 0")
-    c = contacts if include_walls else contacts[contacts["j"].to_numpy() >= 0]
-    pos = particles.set_index("id")[["x", "y", "r"]]
-    if not pos.index.is_unique:
+    c = contacts if include_walls else _rows_where(contacts, np.asarray(contacts["j"]) >= 0)
+    ids = np.asarray(particles["id"])
+    pos = np.column_stack([np.asarray(particles[k], dtype=float) for k in ("x", "y", "r")])   # (N, 3), by id
+    order = np.argsort(ids, kind="stable")
+    if len(ids) and (np.diff(ids[order]) == 0).any():
         raise ValueError("love_stress: particle ids repeat (particles of several snapshots?)")
-    i = c["i"].to_numpy()
-    j = c["j"].to_numpy()
-    for name, ids in (("i", i), ("j", j[j >= 0])):
-        absent = ~np.isin(ids, pos.index.to_numpy())
+    i = np.asarray(c["i"])
+    j = np.asarray(c["j"])
+    for name, q in (("i", i), ("j", j[j >= 0])):
+        absent = ~np.isin(q, ids)
         if absent.any():
-            raise ValueError(f"love_stress: contact body {name} = {ids[absent][:5].tolist()} not in particles")
-    nx, ny = c["nx"].to_numpy(float), c["ny"].to_numpy(float)
-    fn, ft = c["fn"].to_numpy(float), c["ft"].to_numpy(float)
+            raise ValueError(f"love_stress: contact body {name} = {q[absent][:5].tolist()} not in particles")
+
+    def at(q):                                                                # the rows of pos of the ids q
+        return pos[order[np.searchsorted(ids, q, sorter=order)]]
+    nx, ny = np.asarray(c["nx"], dtype=float), np.asarray(c["ny"], dtype=float)
+    fn, ft = np.asarray(c["fn"], dtype=float), np.asarray(c["ft"], dtype=float)
     f = np.stack([fn * nx - ft * ny, fn * ny + ft * nx], axis=1)             # (M, 2)
-    xi = pos.loc[i].to_numpy(float)                                           # (M, 3): x, y, r
+    xi = at(i)                                                                # (M, 3): x, y, r
     wall = j < 0
     l = np.empty_like(f)
     if (~wall).any():
-        xj = pos.loc[j[~wall]].to_numpy(float)
+        xj = at(j[~wall])
         l[~wall] = xj[:, :2] - xi[~wall, :2]
     if wall.any():
-        lever = xi[wall, 2] - c["overlap"].to_numpy(float)[wall]
+        lever = xi[wall, 2] - np.asarray(c["overlap"], dtype=float)[wall]
         l[wall] = lever[:, None] * np.stack([nx[wall], ny[wall]], axis=1)
     s = np.einsum("ci,cj->ij", f, l) / (area * thickness)
     sym = 0.5 * (s + s.T)

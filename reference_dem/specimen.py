@@ -65,17 +65,21 @@ def snapshot_measures(run: RunResult, spec) -> "object":
     SFF estimate, with eps1 and the stress ratio of the nearest row of ``spec``."""
     import pandas as pd
     t = run.meta["thickness"]
+    particles_of = measure.tables_by_snapshot(run.particles)     # numpy tables: a DataFrame per snapshot is slow
+    contacts_of = measure.tables_by_snapshot(run.contacts)
+    steps, W, H = spec.step.to_numpy(), spec.W.to_numpy(), spec.H.to_numpy()
+    eps1, ratio = spec.eps1.to_numpy(), spec.ratio.to_numpy()
     rows = []
-    for _, s in run.snapshots.iterrows():
-        parts, cons = run.snapshot(int(s.snapshot))
-        k = int(np.argmin(np.abs(spec.step.to_numpy() - s.step)))
-        area = float(spec.W.iloc[k] * spec.H.iloc[k])
+    for snap, step in zip(run.snapshots.snapshot.tolist(), run.snapshots.step.tolist()):
+        parts, cons = particles_of(int(snap)), contacts_of(int(snap))
+        k = int(np.argmin(np.abs(steps - step)))
+        area = float(W[k] * H[k])
         fab = measure.fabric(cons)
         love = measure.love_stress(cons, parts, area, t)
         s1, s2, th = measure.principal(love)
-        rows.append({"snapshot": int(s.snapshot), "step": int(s.step), "eps1": float(spec.eps1.iloc[k]),
-                     "ratio": float(spec.ratio.iloc[k]),
-                     "coordination": measure.coordination_number(cons, len(parts)),
+        rows.append({"snapshot": int(snap), "step": int(step), "eps1": float(eps1[k]),
+                     "ratio": float(ratio[k]),
+                     "coordination": measure.coordination_number(cons, len(parts["id"])),
                      "a": fab["a"], "theta_a": fab["theta_a"], "a_n": fab["a_n"], "a_t": fab["a_t"],
                      "q_over_p_sff": fab["q_over_p_sff"], "q_over_p_love": measure.q_over_p(love),
                      "love_theta": th})

@@ -82,3 +82,50 @@ def test_case_file_holds_the_paper_parameters():
     assert c.param("normal_spring", "kn") == 1e4 and c.param("tangential_spring", "kt") == 5e3
     assert c.param("dashpots", "beta") == 5e-4 and c.dt == 1e-4 and c.density == 2650.0
     assert [b.overrides["effects.coulomb.phi_deg"] for b in c.branches] == [30.0, 15.0]
+
+
+def test_the_measures_of_a_snapshots_numpy_tables_are_those_of_its_dataframes(biaxial):
+    """reference_dem.measure on tables_by_snapshot's arrays (what snapshot_measures, write_run and the figures use)
+    gives the very numbers it gives on RunResult.snapshot's DataFrames."""
+    from reference_dem import measure
+    run = load_run(biaxial / "phi30")
+    parts_of, cons_of = measure.tables_by_snapshot(run.particles), measure.tables_by_snapshot(run.contacts)
+    for k in (0, len(run.snapshots) // 2, len(run.snapshots) - 1):
+        parts, cons = run.snapshot(k)
+        p, c = parts_of(k), cons_of(k)
+        assert len(c["fn"]) == len(cons) > 0 and len(p["id"]) == len(parts)
+        want, got = measure.fabric(cons), measure.fabric(c)
+        assert want.keys() == got.keys()
+        for key, value in want.items():
+            assert np.array_equal(value, got[key], equal_nan=True), key
+        area = 0.1 * 0.3
+        assert np.array_equal(measure.love_stress(cons, parts, area, 0.01), measure.love_stress(c, p, area, 0.01))
+        assert measure.coordination_number(cons, len(parts)) == measure.coordination_number(c, len(p["id"]))
+        for a, b in zip(measure.direction_histogram(cons), measure.direction_histogram(c)):
+            assert np.array_equal(a, b)
+    assert len(parts_of(10 ** 6)["id"]) == 0                       # a snapshot the run lacks: empty arrays
+
+
+def test_the_rose_bars_drawn_as_one_collection_look_like_bar():
+    """crossdem.report.polar_bars (one PathCollection, fig5) against matplotlib's polar bar (one Rectangle a bar):
+    the same r limits and, rendered, the same picture up to antialiasing."""
+    from crossdem.figures import pyplot
+    from crossdem.report import polar_bars
+    plt = pyplot()
+    centres = np.radians(np.arange(5.0, 360.0, 10.0))
+    heights = np.concatenate([[0, 3, 7, 2, 0, 1, 9, 4, 4] * 2] * 2).astype(float)
+    pictures, limits = [], []
+    for draw in ("bar", "collection"):
+        fig, ax = plt.subplots(subplot_kw={"projection": "polar"}, figsize=(3, 3))
+        style = {"edgecolor": "k", "linewidth" if draw == "bar" else "linewidths": 0.4}
+        if draw == "bar":
+            ax.bar(centres, heights, width=np.radians(10.0), color="tab:orange", **style)
+        else:
+            polar_bars(ax, centres, heights, np.radians(10.0), facecolor="tab:orange", **style)
+        fig.canvas.draw()
+        limits.append(ax.get_ylim())
+        pictures.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].astype(int))
+        plt.close(fig)
+    assert limits[0] == limits[1]
+    diff = np.abs(pictures[0] - pictures[1]).max(axis=2)
+    assert diff.max() <= 16 and (diff > 0).mean() < 0.01        # antialiasing of the edges only

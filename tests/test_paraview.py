@@ -370,3 +370,36 @@ def test_segment_walls_are_drawn_between_their_end_points_where_the_run_has_them
             for k_w, wall in enumerate(walls):
                 if wall["shape"] == "segment":
                     assert np.abs(seg[k_w] - [wall["point"], wall["end"]]).max() < 1e-14, (stage, wall["name"])
+
+
+# ----------------------------------------------------------------------------- two cores
+def test_a_write_shared_by_two_processes_gives_the_bytes_of_one(box, tmp_path, monkeypatch):
+    """From SPLIT_AT snapshots on, write_run shares a run's snapshots between two processes
+    (figures.on_two_cores); every file is the one a single process writes (CROSSDEM_THREADS = 1)."""
+    one, two = tmp_path / "one", tmp_path / "two"
+    shutil.copytree(box, one)
+    shutil.copytree(box, two)
+    monkeypatch.setattr(paraview, "SPLIT_AT", 2)
+    assert len(load_run(box).snapshots) >= 2
+    monkeypatch.setenv("CROSSDEM_THREADS", "1")
+    paraview.write_run(one)
+    monkeypatch.setenv("CROSSDEM_THREADS", "2")
+    paraview.write_run(two)
+    files = sorted(p.name for p in (one / "vtk").iterdir())
+    assert files == sorted(p.name for p in (two / "vtk").iterdir()) and len(files) >= 6
+    for name in files:
+        assert (one / "vtk" / name).read_bytes() == (two / "vtk" / name).read_bytes(), name
+    assert (one / "run.pvd").read_bytes() == (two / "run.pvd").read_bytes()
+
+
+def test_a_job_failing_on_the_other_core_raises_here_after_this_cores_jobs(tmp_path, monkeypatch):
+    from crossdem.figures import on_two_cores
+    monkeypatch.setenv("CROSSDEM_THREADS", "2")
+
+    def boom():
+        raise ValueError("boom in job 1")
+    with pytest.raises((RuntimeError, ValueError), match="boom in job 1"):   # RuntimeError: it failed in the child
+        on_two_cores([lambda: (tmp_path / "job0").write_text("0"), boom, lambda: (tmp_path / "job2").write_text("2")])
+    assert (tmp_path / "job0").read_text() == "0"                       # this process's jobs ran
+    on_two_cores([lambda k=k: (tmp_path / f"job{k}").write_text("ok") for k in range(3)])
+    assert all((tmp_path / f"job{k}").read_text() == "ok" for k in range(3))
