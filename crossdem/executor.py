@@ -10,6 +10,9 @@ Where outputs go: a worker that reads the probe file written beside ``task.out``
 and writes in place; one that cannot runs into its own scratch directory and sends the run back as a tar
 archive, unpacked here through the same lock, staging and swap (``unpack``: the meta.json files last, so
 a half-unpacked run never looks complete). ``Executor.run`` gives every task's outcome, in task order.
+Several runs at once (a pool, a dask cluster of more than one worker): each run's threaded kernel uses one
+thread (``THREADS_ENV`` = 1 in the worker while the task runs, unless the worker's environment sets it; the
+kernel's results do not depend on the count, and spinning OpenMP threads are slow on shared cores).
 """
 from __future__ import annotations
 
@@ -30,7 +33,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
-__all__ = ["NO_SHARED_ENV", "SCRATCH_ENV", "Executor", "InProcess", "Outcome", "ProcessPool", "Task",
+__all__ = ["NO_SHARED_ENV", "SCRATCH_ENV", "THREADS_ENV", "Executor", "InProcess", "Outcome", "ProcessPool", "Task",
            "make_executor", "pack", "remote_task", "run_task", "unpack"]
 
 STATUSES = ("complete", "failed", "interrupted", "refused", "lost")
@@ -38,6 +41,7 @@ STATUSES = ("complete", "failed", "interrupted", "refused", "lost")
 # submitting side: it never sees the probe, runs in its scratch directory and sends the run back as an archive
 NO_SHARED_ENV = "CROSSDEM_NO_SHARED_FS"
 SCRATCH_ENV = "CROSSDEM_SCRATCH"        # where such a worker runs (default: the system's temporary directory)
+THREADS_ENV = "CROSSDEM_THREADS"        # the threaded kernel's thread count (reference_dem.threads.thread_count)
 RETRIES = 1                             # a task whose worker process died is run once more, then 'lost'
 POLL_S = 1.0                            # how often a parallel batch looks at its time limits and workers
 INTERRUPT_GRACE_S = 2.0                 # an interrupted batch's running tasks settle on their own, or are told to
@@ -214,17 +218,32 @@ def unpack(archive: bytes, out, command=None) -> None:
     run_in(out, body, command=command)
 
 
-def remote_task(task: Task, probe=None, final: str | None = None) -> tuple[Outcome, bytes | None]:
+@contextlib.contextmanager
+def one_thread(enabled: bool = True):
+    """While it lasts, ``THREADS_ENV`` = 1 in this process unless it is set already (the user's choice stays)."""
+    if not enabled or os.environ.get(THREADS_ENV):
+        yield
+        return
+    os.environ[THREADS_ENV] = "1"
+    try:
+        yield
+    finally:
+        os.environ.pop(THREADS_ENV, None)
+
+
+def remote_task(task: Task, probe=None, final: str | None = None, single_thread: bool = False
+                ) -> tuple[Outcome, bytes | None]:
     """A task on a worker: (outcome, None) once written in place (the probe is readable), or (outcome, archive)
     of the run written into this worker's scratch directory (``SCRATCH_ENV``), its paths already those of
     ``final`` (``task.out`` as the submitting side resolves it). An interrupt (SIGINT/SIGTERM of a worker
-    process) is the outcome 'interrupted'."""
+    process) is the outcome 'interrupted'. ``single_thread``: one of several runs at once, run on one thread
+    (``one_thread``)."""
     from reference_dem.rundir import fix_paths, interrupts_raised
     if _PIDS is not None:
         _PIDS.put((task.key, os.getpid()))
     host = socket.gethostname()
     try:
-        with interrupts_raised():
+        with interrupts_raised(), one_thread(single_thread):
             if shares(probe):
                 return _on_worker(run_task(task), host), None
             scratch = Path(tempfile.mkdtemp(prefix="crossdem-run-", dir=os.environ.get(SCRATCH_ENV) or None))
@@ -419,7 +438,8 @@ def _init_worker(pids) -> None:
 
 
 class ProcessPool(Windowed):
-    """``jobs`` worker processes on this machine (spawned: numba kernels hold the GIL), one task per call."""
+    """``jobs`` worker processes on this machine (spawned: numba kernels hold the GIL), one task per call; with
+    more than one, each run on one thread (``one_thread``)."""
 
     def __init__(self, jobs: int, timeout_s: float | None = None):
         super().__init__(timeout_s)
@@ -445,7 +465,7 @@ class ProcessPool(Windowed):
             self.pid_of[key] = pid
 
     def submit(self, task, probe, final):
-        fut = self._pool().submit(remote_task, task, probe, final)
+        fut = self._pool().submit(remote_task, task, probe, final, self.jobs > 1)
         self.key_of[fut] = (task.key, self.generation)
         return fut
 

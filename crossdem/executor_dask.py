@@ -8,7 +8,8 @@ runs ``crossdem.executor.remote_task`` on a worker: in place where the worker sh
 else into its scratch directory and back as an archive. A worker that dies has its task rerun by the
 scheduler (``distributed.scheduler.allowed-failures``; the LocalCluster's: ``ALLOWED_FAILURES``) and
 then reported 'lost'; a task over the executor's time limit is cancelled, its worker restarted (where
-it has a nanny) and reported 'failed'.
+it has a nanny) and reported 'failed'. Each run uses one thread of the threaded kernel (``CROSSDEM_THREADS``
+= 1 while it runs, unless the worker's environment sets it), except on a LocalCluster of one worker.
 """
 from __future__ import annotations
 
@@ -44,6 +45,7 @@ class DaskExecutor(Windowed):
                                             dashboard_address=":0")      # (any free port: 8787 may be taken)
             self.client = Client(self.cluster)
             self.where = f"a dask LocalCluster of {n} worker processes"
+            self.single_thread = n > 1
         else:
             try:
                 self.client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
@@ -51,6 +53,7 @@ class DaskExecutor(Windowed):
                 raise CaseError("--scheduler", scheduler, f"'local' or the address of a running dask scheduler "
                                 f"(tcp://HOST:PORT): {e}") from None
             self.where = f"the dask scheduler at {scheduler}"
+            self.single_thread = True           # (its workers' own CROSSDEM_THREADS, where set, decides)
         self.jobs = jobs or 1
         self.token = secrets.token_hex(4)
         self.n = 0
@@ -64,8 +67,8 @@ class DaskExecutor(Windowed):
 
     def submit(self, task, probe, final):
         self.n += 1
-        return self.client.submit(remote_task, task, probe, final, key=task_key(self.token, self.n, task.key),
-                                  pure=False)
+        return self.client.submit(remote_task, task, probe, final, self.single_thread,
+                                  key=task_key(self.token, self.n, task.key), pure=False)
 
     def wait(self, futures, timeout: float) -> list:
         from distributed import wait

@@ -288,7 +288,8 @@ def test4_markdown(rows: list[dict], curves: dict) -> list[str]:
         st = []
         for e in engines:
             s = {r["status"] for r in rows if r["test"] == "4" and r["engine"] == e and r["incidence_deg"] == th}
-            st.append(("FAIL" if "FAIL" in s else "PASS") + ("" if f["sliding"] else " (e_n only: sticking)"))
+            word = "FAIL" if "FAIL" in s else "PASS" if "PASS" in s else "NOT JUDGED"    # never PASS by default
+            st.append(word + ("" if f["sliding"] else " (e_n only: sticking)"))
         cell = [fmt(th), fmt(pub.get(th, float("nan"))), fmt(f["e_t"]) if f["sliding"] else "(sticking)"]
         cell += [fmt(meas[e][k]["e_t"]) for e in engines] + [fmt(meas[e][k]["e_n"]) for e in engines]
         cell += [fmt(f["spin"]) if f["sliding"] else ""] + [fmt(meas[e][k]["spin"]) for e in engines]

@@ -51,11 +51,14 @@ def test_classifier_on_constructed_distances():
     t = np.array([0.0, 0.02, 0.04, 0.06])
     r = 0.006
     b = Budget(2.2e-16, 0.34, 10.0, 1e-4, r)           # R(200) = 1.5e-14 m, D = 1e-7 m
-    faithful = classify_divergence(t, np.array([0.0, 1e-15, 1e-10, 1e-8]), r, TOL, b)
-    step = classify_divergence(t, np.array([0.0, 5e-8, 2e-5, 3e-5]), r, TOL, b)
+    faithful = classify_divergence(t, np.array([0.0, 1e-15, 2e-14, 3e-14]), r, TOL, b)
+    step = classify_divergence(t, np.array([0.0, 5e-8, 8e-8, 7e-5]), r, TOL, b)
     jump = classify_divergence(t, np.array([0.0, 1e-5, 2e-5, 7e-5]), r, TOL, b)
     assert (faithful["class"], step["class"], jump["class"]) == ("rounding", "discretisation", "mismatch")
     assert jump["onset_t"] == 0.06 and faithful["onset_t"] == float("inf")      # 0.01 r_min = 6e-5 m
+    # the class is the worst before the onset, not the first difference's: rounding first, beyond it later
+    later = classify_divergence(t, np.array([0.0, 1e-15, 1e-10, 1e-8]), r, TOL, b)
+    assert later["class"] == "discretisation"
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +100,9 @@ def test_compare_writes_a_report_that_renders_in_a_browser(tmp_path):
     v = pd.read_csv(out / "verdicts.csv")
     assert {"divergence", "same-start", "ensemble", "wall", "energy balance"} <= set(v.kind)
     assert "verification" not in set(v.kind) and "coordination_start" not in set(v.quantity)   # cannot fail
-    assert v[v.kind == "divergence"].note.str.split(";").str[0].isin(["rounding", "discretisation"]).all()
+    d = v[v.kind == "divergence"]
+    assert d.passed.all()                          # faithful, or a mismatch the engine's conventions explain
+    assert d[d.note.str.startswith("mismatch")].note.str.contains("explained by").all()
     ver = pd.read_csv(out / "verification.csv")
     assert set(ver.engine) == set(engines.split(",")) and ver.passed.all()
     for f in ("report.html", "report.md", "verification.csv", "divergence.png", "overlay_fig3_phi30.png"):

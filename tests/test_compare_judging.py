@@ -104,6 +104,38 @@ def test_the_divergence_classes_come_from_the_error_budget():
     assert info["class"] == "mismatch" and info["k_first"] == 200 and info["t_first"] == 0.02
 
 
+def test_the_diagnosis_names_only_the_conventions_that_apply_to_the_case():
+    """A slope's floor is tilted (YADE runs it with boxes, not utils.wall): wall_lever_full_overlap is not about
+    it, so the rerun and its label leave it out (reference_dem.conventions.of_engine(engine, case))."""
+    from reference_dem.conventions import of_engine
+    case = load_case(ROOT / "cases" / "slope30_smooth.toml")
+    conv, why = diagnosis.conventions_of("yade", case)
+    assert conv == of_engine("yade", case) and not why
+    assert "wall_lever_full_overlap" in diagnosis.conventions_of("yade")[0] and "wall_lever_full_overlap" not in conv
+
+
+def test_the_class_is_the_worst_up_to_the_onset_and_the_diagnosis_is_judged_where_it_is_decided():
+    """Within rounding at the first difference (5e-15 m <= R(100) = 6.6e-15 m), beyond it later (1e-7 m, within
+    R + D): 'discretisation', decided at t = 0.02 s, so the pair is diagnosed; the snapshots from the onset
+    (0.01 r_min = 5e-5 m) on do not count, the first difference counts wherever it is."""
+    b = Budget(2.2e-16, 0.3, 50.0, 1e-4, 0.005)       # R(k) = 6.6e-17 k m, D = 5e-7 m
+    t = np.array([0.0, 0.01, 0.02, 0.03, 0.04])
+    info = classify_divergence(t, np.array([0.0, 5e-15, 1e-7, 2e-7, 1e-3]), 0.005, COMPARE_DEFAULTS, b)
+    assert (info["class"], info["k_first"], info["k_class"], info["t_class"]) == ("discretisation", 100, 200, 0.02)
+    assert info["first"] == pytest.approx(1e-12) and info["d_class"] == pytest.approx(2e-5)
+    assert classify_divergence(t, np.array([0.0, 5e-15, 1e-7, 1e-6, 1e-3]), 0.005, COMPARE_DEFAULTS,
+                               b)["class"] == "mismatch"                   # 1e-6 m > R + D, before the onset
+    assert classify_divergence(t, np.array([0.0, 5e-15, 6e-15, 1e-3, 1e-3]), 0.005, COMPARE_DEFAULTS,
+                               b)["class"] == "rounding"                   # the onset's jump is not the class
+    assert classify_divergence(t, np.array([0.0, 1e-3, 1e-3, 1e-3, 1e-3]), 0.005, COMPARE_DEFAULTS,
+                               b)["class"] == "mismatch"                   # a first difference at the onset
+    # the rerun's residual is judged at the deciding snapshot: within 1 % of 1e-7 m there, explained
+    for res, explained in ((1e-9 / 0.005, True), (5e-9 / 0.005, False)):
+        row = Verdict("divergence", "b", "same-start divergence", "reference/yade", "", 0.0, 1.0, True)
+        diagnosis.explain([row], {}, info, {"residual": res}, ("yade_like",), 0.005, b)
+        assert ("explained by yade_like" in row.note) is explained and row.passed, row.note
+
+
 def test_quantities_of_the_shared_start_are_not_judged():
     from crossdem.compare import judged_quantities
     from reference_dem.quantities import COMPARED
@@ -190,6 +222,14 @@ def test_a_disc_on_a_frictionless_floor_keeps_its_tangential_velocity_and_spin(t
 
 # ----------------------------------------------------------------------------- NOT JUDGED
 def test_a_single_engine_is_not_judged_and_exits_4(tmp_path, capsys, monkeypatch):
+    from crossdem.compare import judge
+    batches = []
+
+    class Counted(judge.Batch):
+        def __init__(self, *a, **kw):
+            super().__init__(*a, **kw)
+            batches.append(self)
+    monkeypatch.setattr(judge, "Batch", Counted)
     monkeypatch.chdir(ROOT)
     _case(tmp_path, OBLIQUE)
     out = tmp_path / "cmp"
@@ -197,6 +237,8 @@ def test_a_single_engine_is_not_judged_and_exits_4(tmp_path, capsys, monkeypatch
                  "--quiet"]) == EXIT_NOT_JUDGED
     assert "NOT JUDGED" in capsys.readouterr().out
     assert (out / "report.md").read_text().startswith("# oblique_impact: NOT JUDGED")
+    # the progress total: the main run and the three verification runs (impact, floor, Chung & Ooi Test 4)
+    assert [(b.total, b.started) for b in batches] == [(4, 4)]
 
 
 def test_a_scene_where_nothing_happens_is_not_judged(tmp_path, monkeypatch):
@@ -220,7 +262,7 @@ def test_another_friction_on_one_engine_differs_on_the_collision_and_the_same_ca
     assert {"divergence", "event"} <= kinds and "verification" not in {x.kind for x in same}
     ver = pd.read_csv(out / "verification.csv")
     assert set(ver.engine) == {"reference", "yade"} and ver.passed.all()
-    monkeypatch.setattr(diagnosis, "conventions_of", lambda eng: (None, "stand-in: none"))
+    monkeypatch.setattr(diagnosis, "conventions_of", lambda eng, case=None: (None, "stand-in: none"))
     code, other = compare(case, ["reference", "yade"], out, quiet=True, log=lambda *_: None,
                           engine_overrides={"yade": ["effects.coulomb.phi_deg=10.0"]})
     assert code == EXIT_DISAGREE
@@ -231,7 +273,7 @@ def test_another_friction_on_one_engine_differs_on_the_collision_and_the_same_ca
     table = pd.read_csv(out / "verdicts.csv")
     assert len(table) == len(other) and "verification" not in set(table.kind)
     # the same difference, "explained" by a stand-in convention whose rerun is the engine's own model
-    monkeypatch.setattr(diagnosis, "conventions_of", lambda eng: (("stand_in_friction",), ""))
+    monkeypatch.setattr(diagnosis, "conventions_of", lambda eng, case=None: (("stand_in_friction",), ""))
 
     def rerun_requests(case, eng, eng_out, names, out_, conv, ref_options):
         from crossdem.api import with_overrides

@@ -2,7 +2,8 @@
 worker processes, on a dask LocalCluster and on separately started `dask scheduler` / `dask worker`
 processes; a worker without the shared file system sends its run back as an archive; a killed worker's
 task is rerun or reported and nothing incomplete looks complete; a task over the time limit is stopped;
-a worker missing an engine refuses with the install hint; LIGGGHTS' hostfile reaches mpirun."""
+a worker missing an engine refuses with the install hint; LIGGGHTS' hostfile reaches mpirun; several runs
+at once run on one thread each unless CROSSDEM_THREADS is set."""
 from __future__ import annotations
 
 import contextlib
@@ -20,8 +21,8 @@ from pathlib import Path
 
 import pytest
 
-from crossdem.executor import (NO_SHARED_ENV, SCRATCH_ENV, Outcome, ProcessPool, Task, make_executor, pack,
-                               run_task, unpack)
+from crossdem.executor import (NO_SHARED_ENV, SCRATCH_ENV, THREADS_ENV, Outcome, ProcessPool, Task, make_executor,
+                               pack, remote_task, run_task, unpack)
 from reference_dem.case import dump_toml, load_case, state_of_case
 from reference_dem.errors import CaseError
 from reference_dem.results import load_run
@@ -136,14 +137,39 @@ def test_an_archive_is_unpacked_whole_or_not_at_all(tmp_path, sequential):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["copy"]  # no staging directory, no lock left
 
 
-def test_jobs_2_and_a_local_cluster_write_the_same_run_directories_as_jobs_1(tmp_path, sequential):
+def threads_seen(staging, metas):
+    """A ``then``: the worker's CROSSDEM_THREADS while the run ran ('-': not set)."""
+    (Path(staging) / "threads.txt").write_text(os.environ.get(THREADS_ENV) or "-")
+
+
+def test_jobs_2_and_a_local_cluster_write_the_same_run_directories_as_jobs_1(tmp_path, sequential, monkeypatch):
+    monkeypatch.delenv(THREADS_ENV, raising=False)
     for name, (jobs, scheduler) in {"jobs2": (2, None), "local": (2, "local")}.items():
         root = tmp_path / name
-        tasks = batch(root)
+        tasks = batch(root) + [impact_task(root, "threads", then=threads_seen)]
         with make_executor(jobs, scheduler) as ex:
             check_batch(ex.run(tasks), tasks)
         same_dirs(sequential, root, NAMES)
         assert not list(root.glob(".crossdem-probe-*"))
+        assert (root / "threads" / "threads.txt").read_text() == "1", name     # several at once: one thread each
+
+
+def test_a_worker_keeps_the_users_thread_count_and_one_run_at_a_time_keeps_every_core(tmp_path, monkeypatch):
+    def remote(name, **kw):         # (no probe: run in a scratch directory, sent back as an archive)
+        outcome, archive = remote_task(impact_task(tmp_path, name, then=threads_seen), **kw)
+        assert outcome.ok, outcome.error
+        unpack(archive, tmp_path / name)
+    monkeypatch.delenv(THREADS_ENV, raising=False)
+    remote("alone")                                                                 # (a LocalCluster of one)
+    remote("several", single_thread=True)
+    assert THREADS_ENV not in os.environ                                            # set for the task only
+    monkeypatch.setenv(THREADS_ENV, "2")
+    remote("user", single_thread=True)
+    assert [(tmp_path / n / "threads.txt").read_text() for n in ("alone", "several", "user")] == ["-", "1", "2"]
+    with make_executor(1) as ex:                                                    # --jobs 1: as before
+        monkeypatch.delenv(THREADS_ENV)
+        assert ex.run([impact_task(tmp_path, "jobs1", then=threads_seen)])[0].ok
+    assert (tmp_path / "jobs1" / "threads.txt").read_text() == "-"
 
 
 def where_it_ran(staging, metas):

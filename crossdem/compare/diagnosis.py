@@ -2,11 +2,13 @@
 
 When a pair (reference and YADE or LIGGGHTS) differs by more than rounding or fails a decisive check, the
 reference runs the same run (a branch: from the same saved state, as the other engine did) again with the
-engine option ``conventions = reference_dem.conventions.of_engine(engine)`` (``adapters/reference.py``), and
+engine option ``conventions = reference_dem.conventions.of_engine(engine, case)`` (those that apply to the case;
+``adapters/reference.py``), and
 every failed check of the pair is taken again between that run and the engine's:
 
-- the same-start divergence is explained if the residual (the largest disc distance at the snapshot where
-  the pair first differed) is within max(R(k), EXPLAINED_FRACTION x the original distance): "explained by
+- the same-start divergence is explained if the residual (the largest disc distance at the snapshot that
+  decided the pair's class, ``trajectory.classify``'s ``k_class``: the first of its worst class up to the
+  onset) is within max(R(k), EXPLAINED_FRACTION x the original distance there): "explained by
   <conventions> (residual x r_min)";
 - any other failed check is explained if it passes against the rerun;
 - otherwise "unexplained: implementation difference" (also when no conventions are known or the reference
@@ -21,8 +23,9 @@ import numpy as np
 EXPLAINED_FRACTION = 0.01     # the conventions account for 99 % of the distance at least
 
 
-def conventions_of(engine: str) -> tuple[tuple[str, ...] | None, str]:
-    """(the conventions of ``engine`` the reference can reproduce, why none) from ``reference_dem.conventions``."""
+def conventions_of(engine: str, case=None) -> tuple[tuple[str, ...] | None, str]:
+    """(the conventions of ``engine`` the reference can reproduce, why none) from ``reference_dem.conventions``;
+    with ``case``, only those that apply to it (``of_engine(engine, case)``: what the rerun reproduces)."""
     try:
         from reference_dem import conventions
     except ImportError:
@@ -30,8 +33,8 @@ def conventions_of(engine: str) -> tuple[tuple[str, ...] | None, str]:
     from .runs import declared_options
     if not declared_options("reference", {"conventions": ""}):
         return None, "the reference engine has no 'conventions' option"
-    names = tuple(conventions.of_engine(engine))
-    return (names, "") if names else (None, f"no conventions known for {engine}")
+    names = tuple(conventions.of_engine(engine, case))
+    return (names, "") if names else (None, f"no conventions of {engine} known" + (" for this case" if case else ""))
 
 
 def rerun_cases(case, eng_out: Path, names) -> dict:
@@ -61,8 +64,8 @@ def explain(rows, again: dict, info: dict, info_again: dict, conv: tuple, r_min:
     for v in rows:
         if v.kind == "divergence" and info.get("class") not in ("identical", "rounding", "undetermined"):
             res = info_again.get("residual", float("nan"))
-            k = info.get("k_first", 0)
-            lim = max(float(budget.rounding(k)), EXPLAINED_FRACTION * info["first"] * r_min) / r_min
+            k = info.get("k_class", 0)
+            lim = max(float(budget.rounding(k)), EXPLAINED_FRACTION * info["d_class"] * r_min) / r_min
             if res == res and res <= lim:
                 v.passed = True if v.passed is False else v.passed
                 v.note += f"; explained by {label} (residual {res:.2e} r_min)"
@@ -86,7 +89,7 @@ def unexplained(rows, why: str) -> None:
             v.note = (v.note + "; " if v.note else "") + f"unexplained: implementation difference ({why})"
 
 
-def residual(tr: dict, k_first: int) -> float:
-    """The largest disc distance of a trajectory (``trajectory.trajectory``) at step ``k_first`` from its start."""
-    at = np.nonzero(tr["k"] == k_first)[0]
+def residual(tr: dict, k: int) -> float:
+    """The largest disc distance of a trajectory (``trajectory.trajectory``) at step ``k`` from its start."""
+    at = np.nonzero(tr["k"] == k)[0]
     return float(tr["d"][at[0]]) if at.size else float("nan")

@@ -33,7 +33,7 @@ def pair_checks(case, name: str, run_a, run_b, eng: str, tol: dict, res=None):
     tr = trajectory.trajectory(run_a, run_b)
     budget = trajectory.budget_of(run_a, r_min, _g(case))
     info = trajectory.classify(tr, budget, tol["divergence_onset"])
-    info["budget"] = budget.text(info["k_first"])
+    info["budget"] = budget.text(info["k_class"])
     info["budget_obj"] = budget
     out = []
     if info["class"] == "undetermined" or not info["moves"]:
@@ -42,15 +42,17 @@ def pair_checks(case, name: str, run_a, run_b, eng: str, tol: dict, res=None):
                            "no shared snapshot after the start" if info["class"] == "undetermined"
                            else "nothing moves in the reference run: no trajectory to judge"))
     else:
-        k = info["k_first"]
+        k = info["k_class"]             # the snapshot that decides the class (the worst up to the onset)
         lim = (float(budget.rounding(k)) + budget.integrator) / r_min
         dep = info["departure"]
+        later = (f", {info['class']} from t = {info['t_class']:.4g} s ({info['d_class']:.2e} r_min)"
+                 if info["k_class"] != info["k_first"] else "")
         out.append(Verdict(
             "divergence", name, "same-start divergence", pair,
             f"identical at all {int((tr['k'] > 0).sum())} shared snapshots after the start"
             if info["class"] == "identical" else
-            f"first difference {info['first']:.2e} r_min at t = {info['t_first']:.4g} s (disc {info['disc']}), "
-            f"onset t = {info['onset_t']:.3g} s", info["first"], lim,
+            f"first difference {info['first']:.2e} r_min at t = {info['t_first']:.4g} s (disc {info['disc']})"
+            f"{later}, onset t = {info['onset_t']:.3g} s", info["d_class"], lim,
             (info["class"] in trajectory.FAITHFUL) if decisive else None,
             f"{info['class']}; {info['budget']}"
             + (f"; first disc out of the rounding budget: {dep['disc']} at t = {dep['t']:.4g} s" if dep else "")
@@ -131,8 +133,9 @@ def _compare(case, engines, out: Path, overrides, log, cases_dir, quiet, engine_
     seeds = list(case.compare["seeds"])
     seed_cases = {s: load_case(case.source, list(overrides) + [f"particles.generate.seed={s}"]) for s in seeds}
     own = {s for s, cs in seed_cases.items() if same_packing(cs, case)}
-    batch = Batch(len(engines) * (1 + len(seeds) - len(own)) + 2 * sum(rigid_limit_quantities(e) is None for e in engines),
-                  quiet=quiet)
+    checked = [e for e in engines if rigid_limit_quantities(e) is None]
+    ver_requests = verification_requests(checked, out, cases_dir, case)      # (impact, floor, Chung & Ooi Test 4)
+    batch = Batch(len(engines) * (1 + len(seeds) - len(own)) + len(ver_requests), quiet=quiet)
     # the first batch: every run that depends on no other's result
     main = {e: Request(f"compare/runs/{e}", cases[e], e, out / "runs" / e, options[e]) for e in engines}
     ensemble = case.specimen is not None and len(seeds) >= 2
@@ -141,8 +144,6 @@ def _compare(case, engines, out: Path, overrides, log, cases_dir, quiet, engine_
     members = {(s, e): Request(f"compare/seed{s}/{e}", _cases(seed_cases[s], [e], engine_overrides)[e], e,
                                out / "ensemble" / f"seed{s}" / e, options[e])
                for s in (seeds if ensemble else []) if s not in from_main for e in engines}
-    checked = [e for e in engines if rigid_limit_quantities(e) is None]
-    ver_requests = verification_requests(checked, out, cases_dir, case)
     status = submit(list(main.values()) + list(members.values()) + ver_requests, executor, log, batch)
     lost = {k: err for k, err in status.items() if err}
     live = [e for e in engines if not status[main[e].key]]
@@ -191,7 +192,7 @@ def _compare(case, engines, out: Path, overrides, log, cases_dir, quiet, engine_
                   or per_pair[(n, e)][1]["class"] in ("discretisation", "mismatch")}
         if not failed or e not in external or ref != "reference":
             continue
-        conv, why = diagnosis.conventions_of(e)
+        conv, why = diagnosis.conventions_of(e, cases[ref])
         if conv is None:
             for n, (rows, info, _) in failed.items():
                 diagnosis.unexplained(rows, why)
@@ -209,7 +210,7 @@ def _compare(case, engines, out: Path, overrides, log, cases_dir, quiet, engine_
                 info["diagnosis"] = f"rerun in {'+'.join(conv)} failed"
                 continue
             again, info2, tr2 = pair_checks(cases[ref], n, load_run(requests[n].out), runs[n][e], e, tol)
-            info2["residual"] = diagnosis.residual(tr2, info["k_first"]) / float(runs[n][ref].particles.r.min())
+            info2["residual"] = diagnosis.residual(tr2, info["k_class"]) / float(runs[n][ref].particles.r.min())
             diagnosis.explain(rows, {(v.kind, v.quantity): v for v in again}, info, info2, conv,
                               float(runs[n][ref].particles.r.min()), info["budget_obj"])
             info["diagnosis"] = (f"rerun in {'+'.join(conv)}: residual {info2['residual']:.2e} r_min, class "

@@ -10,8 +10,11 @@ budget of a pair after k steps from the shared start (``Budget``):
   position change of one step's acceleration, the size of difference that another ordering or time level
   of the same leapfrog step (a start-up, a wall's velocity read half a step earlier) makes.
 
-Classes of a pair, from the first shared snapshot at which the two runs differ at all (distance d, the
-largest over the discs, at k steps): ``identical`` (d = 0 throughout), ``rounding`` (d <= R(k)),
+Classes of a pair, the worst over the shared snapshots at which the two runs differ (distance d, the largest
+over the discs, at k steps), from the first such snapshot up to the onset (or the end), so that a pair
+within rounding at first and beyond it later is not called 'rounding' (``k_class``, ``t_class``, ``d_class``:
+the first snapshot of that class; ``k_first``, ``t_first``, ``first``: the first difference):
+``identical`` (d = 0 throughout), ``rounding`` (d <= R(k)),
 ``discretisation`` (R(k) < d <= R(k) + D: the same model, a step taken in another order or at another time
 level), all three faithful; ``mismatch`` (d > R(k) + D: another model), which is diagnosed (``diagnosis``:
 the reference rerun in the other engine's conventions) and fails unless explained. The onset of chaotic
@@ -30,10 +33,12 @@ import numpy as np
 
 EPS = float(np.finfo(float).eps)
 FAITHFUL = ("identical", "rounding", "discretisation")
+RANK = {c: i for i, c in enumerate(FAITHFUL + ("mismatch",))}      # the order of the classes, best first
 FORMULA = ("R(k) = eps X k (eps = 2.2e-16, X the largest coordinate, k steps from the shared start); "
            "D = a_max dt^2 (a_max the largest disc acceleration of the reference run: net contact force over "
            "mass, with gravity, at its snapshots). Classes: identical (d = 0), rounding (d <= R), "
-           "discretisation (R < d <= R + D: faithful, within the integrator's error), mismatch (d > R + D)")
+           "discretisation (R < d <= R + D: faithful, within the integrator's error), mismatch (d > R + D); a "
+           "pair's class is the worst of its snapshots up to the onset")
 
 
 @dataclass(frozen=True)
@@ -122,13 +127,15 @@ def divergence(run_a, run_b) -> tuple[np.ndarray, np.ndarray]:
 
 
 def classify(tr: dict, budget: Budget, onset_rmin: float) -> dict:
-    """The pair's class (module docstring), where it is decided, the first disc to leave the rounding budget and
-    the onset of divergence (d > onset_rmin x r_min)."""
+    """The pair's class (module docstring): the worst over its differing snapshots before the onset of divergence
+    (d > onset_rmin x r_min; the first difference counts even at or after it), where it is decided, the first
+    difference, the first disc to leave the rounding budget and the onset."""
     t, k, d = tr["t"], tr["k"], tr["d"]
     later = k > 0
     r_min = budget.r_min
     out = {"class": "undetermined", "first": float("nan"), "t_first": float("nan"), "k_first": 0,
-           "onset_t": float("nan"), "disc": None, "departure": None, "moves": tr.get("moves", False),
+           "d_class": float("nan"), "t_class": float("nan"), "k_class": 0, "onset_t": float("nan"), "disc": None,
+           "departure": None, "moves": tr.get("moves", False),
            "budget_step": None, "budget_t": float("inf"), "budget_out_t": float("inf")}
     if not np.any(later):
         return out
@@ -140,11 +147,18 @@ def classify(tr: dict, budget: Budget, onset_rmin: float) -> dict:
                 "budget_out_t": float(t[j]) if out_of.size else float("inf")})
     diff = np.nonzero(later & (d > 0))[0]
     if not diff.size:
-        out.update({"class": "identical", "first": 0.0, "t_first": float(t[later][0]), "k_first": int(k[later][0])})
+        first = {"first": 0.0, "t_first": float(t[later][0]), "k_first": int(k[later][0])}
+        out.update(first, **{"class": "identical", "d_class": 0.0, "t_class": first["t_first"],
+                             "k_class": first["k_first"]})
         return out
     i = int(diff[0])
-    out.update({"class": budget.classify(float(d[i]), float(k[i])), "first": float(d[i]) / r_min,
-                "t_first": float(t[i]), "k_first": int(k[i]), "disc": int(tr["ids"][int(np.argmax(tr["per_disc"][i]))])})
+    seen = [int(n) for n in diff if n == i or not (over.size and n >= over[0])]    # up to the onset
+    classes = [budget.classify(float(d[n]), float(k[n])) for n in seen]
+    worst = max(range(len(seen)), key=lambda m: (RANK[classes[m]], -m))           # the first of the worst class
+    w = seen[worst]
+    out.update({"class": classes[worst], "first": float(d[i]) / r_min, "t_first": float(t[i]), "k_first": int(k[i]),
+                "disc": int(tr["ids"][int(np.argmax(tr["per_disc"][i]))]), "d_class": float(d[w]) / r_min,
+                "t_class": float(t[w]), "k_class": int(k[w])})
     leave = tr["per_disc"] > budget.rounding(k)[:, None]
     leave[~later] = False
     rows = np.nonzero(leave.any(axis=1))[0]

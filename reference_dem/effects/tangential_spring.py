@@ -22,8 +22,8 @@ SPEC = EffectSpec(
                             lambda case: _lever(case, "YADE") + _yade_walls(case)),
              "liggghts": Engine("kt per type pair; LIGGGHTS' lever is R - overlap/2 for pairs and walls",
                                 lambda case: _lever(case, "LIGGGHTS") + _liggghts_no_slip_law(case)),
-             "pymunk": Engine("dropped: sticking contacts are rigid; the lever is the centre-to-contact-point "
-                              "distance (R - overlap/2)")})
+             "pymunk": Engine("dropped: sticking contacts are rigid; the lever is R (Chipmunk's contact point "
+                              "on the disc is c + R n)")})
 
 
 def _lever(case, engine):
