@@ -21,7 +21,8 @@ class Adapter:
     # effects' own declarations are in reference_dem/effects/*.py, SPEC.engines, the stage options'
     # in ``unsupported_stage_options``):
     model = False                       # True: the engine is the model itself (every effect, option, value)
-    wall_geometry = "lines of any orientation (a point and a unit normal)"
+    wall_geometry = ("infinite lines of any orientation (a point and a unit normal) and finite segments (two end "
+                     "points), fixed, moving, servo-controlled or rotating")
     engine_options: dict[str, str] = {}    # --engine-opt NAME -> what it sets (its values)
     precisions: dict[str, str | None] = {"double": None}   # precision -> its executable (None: the engine's own)
     mpi: tuple[str, str] | None = None  # (the engine option that sets the ranks, the launcher executable)

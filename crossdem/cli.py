@@ -3,6 +3,10 @@
     crossdem run CASE [--engine reference] [--out DIR] [--set key=value ...] [--force] [--quiet]
     crossdem check CASE [--set key=value ...] [--engine E] [--show-step [STAGE]] [--force]
     crossdem engines [--json]
+    crossdem compare CASE [--engines reference,yade,liggghts] [--out DIR] [--set key=value ...] [--seeds 1,2]
+                     [--jobs N] [--scheduler ADDRESS|local] [--quiet]
+    crossdem verify [--cases cases/verify] [--out runs/verify] [--engines reference,yade,liggghts,pymunk]
+                    [--jobs N] [--quiet]
     crossdem bench [--out DIR] [--quiet]
     crossdem warm [CASE ...] [--conventions SPEC]
     crossdem sweep CASE --out DIR [--axes dt,rate,count,form,precision] [--engines reference,yade] [--jobs N]
@@ -11,7 +15,7 @@
                        [--scheduler ADDRESS|local]
     crossdem stiffness CASE --out DIR [--factors 1,10,100] [--seeds 1,2,3,4] [--jobs N] [--scheduler ADDRESS|local]
     crossdem vtk RUN_DIR [...] [--pvpython-script FILE] [--incomplete]
-    crossdem reports [--out reports] [--work runs/reports] [--only compare,sweep,stability,bench] [--quiet]
+    crossdem reports [--out reports] [--work runs/reports] [--only compare,sweep,stability,verify,bench] [--quiet]
 
 Exit status: 0 done, 1 the run failed (engine error, blow-up, a full disk), 2 bad input or a refusal (nothing
 written: a bad --out, a run directory locked by a live run), 130 interrupted (SIGINT or SIGTERM: the runs are
@@ -399,7 +403,9 @@ def _engines_text(caps) -> str:
                                  + ([] if v["installed"] else ["not installed"])) + ")"
             if v["executable"] or not v["installed"] else p for p, v in c["precisions"].items()))
         if c["rigid_limit"]:
-            lines.append("  rigid-contact limit: specimen cases only, compared on " + ", ".join(c["rigid_limit"]))
+            lines.append("  rigid-contact limit: specimen cases, compared on " + ", ".join(c["rigid_limit"])
+                         + "; and the example scenes (cases/incline_*, slope30_*, hopper, drum), compared on their "
+                           "rows that do not depend on the stiffness; no other case")
         mpi = c["mpi"]
         lines.append("  MPI: no" if mpi is None else f"  MPI: --engine-opt {mpi['option']}=N ({mpi['launcher']} "
                      + ("installed" if mpi["launcher_installed"] else "not installed") + ")")

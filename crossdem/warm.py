@@ -21,7 +21,7 @@ from pathlib import Path
 
 from reference_dem.errors import CaseError, CrossdemError
 
-SHIPPED = ("cases/*.toml", "cases/hard/*.toml")
+SHIPPED = ("cases/*.toml", "cases/hard/*.toml", "cases/verify/*.toml")
 
 
 @dataclass

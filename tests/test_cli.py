@@ -86,6 +86,9 @@ def test_bad_case_without_out_writes_nothing_in_the_working_directory(tmp_path, 
     (["--set", "stages.nosuch.duration=1"], "stages.nosuch"),
     (["--set", "effects.coulomb.phi_deg=30"], "effects.coulomb"),      # needs tangential_spring
     (["--engine", "nosuch"], "--engine"),
+    (["--engine-opt", "threads=0"], "--engine-opt threads"),
+    (["--engine-opt", "threads=two"], "--engine-opt threads"),
+    (["--engine-opt", "threads=1.5"], "--engine-opt threads"),
 ])
 def test_other_bad_input(tmp_path, capsys, args, key):
     out = tmp_path / "out"
@@ -294,3 +297,26 @@ def test_a_branched_case_without_a_specimen_runs_without_the_biaxial_report(tmp_
     assert main(["run", str(case), "--out", str(out), "--quiet"]) == 0
     assert load_run(out / "again").meta["status"] == "complete"
     assert not list(out.glob("fig3_*.png"))
+
+
+def test_the_reference_threads_option_reaches_the_simulation(tmp_path, monkeypatch):
+    """--engine-opt threads=N is the threaded kernel's thread count (run_protocol's ``threads``); a bad value is a
+    CaseError also from the adapter itself (the API's path)."""
+    import adapters.reference as ref
+    from adapters import run_into
+    from reference_dem.case import load_case
+    from reference_dem.errors import CaseError
+    seen = []
+
+    def fake(case, out_dir, **kw):
+        seen.append(kw.get("threads"))
+        raise CaseError("stop", "here", "nothing run")
+    monkeypatch.setattr(ref, "run_protocol", fake)
+    case = load_case(IMPACT)
+    for value in ("1", 1, None):
+        with pytest.raises(CaseError, match="stop"):
+            ref.ReferenceAdapter().run(case, tmp_path / "x", **({} if value is None else {"threads": value}))
+    assert seen == [1, 1, None]
+    with pytest.raises(CaseError, match="threads"):
+        run_into("reference", case, tmp_path / "y", threads="-1")
+    assert seen == [1, 1, None]

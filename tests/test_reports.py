@@ -100,6 +100,24 @@ def test_wall_times_and_dates_are_masked_and_nothing_else():
     assert records.comparable_lines(a) != records.comparable_lines(b.replace("19260", "19261"))
 
 
+# ----------------------------------------------------------------------------- the parts
+def test_the_parts_run_in_the_order_of_record():
+    assert [p.name for p in records.PARTS] == ["compare", "sweep", "stability", "verify", "bench"]
+
+
+def test_the_verify_part_keeps_the_files_crossdem_verify_writes_and_its_exit_statuses(tmp_path):
+    from crossdem import verify
+    p = records.part("verify")
+    assert p.argv(tmp_path, quiet=True) == ["verify", "--jobs", "1", "--out", str(tmp_path), "--quiet"]
+    verify.write_tables([], {}, tmp_path)
+    assert (tmp_path / p.main).exists()
+    assert {f.suffix for f in tmp_path.iterdir()} <= set(records.KEEP_SUFFIXES)
+    row = lambda status: {"status": status}  # noqa: E731
+    for rows in ([row("PASS")], [row("PASS"), row("FAIL")], [row("REFUSED")]):      # a report is written
+        assert verify.exit_code(rows) in p.ok_codes
+    assert verify.exit_code([row("PASS"), row("NOT RUN")]) not in p.ok_codes           # a run failed
+
+
 # ----------------------------------------------------------------------------- the regeneration
 FAKE = """import os, pathlib, signal, sys, time
 d, how = pathlib.Path(sys.argv[1]), sys.argv[2]
@@ -173,6 +191,7 @@ def test_a_scratch_directory_that_is_not_ours_is_not_emptied(tmp_path):
 
 
 @pytest.mark.parametrize("args, msg", [(["--only", "compare,nope"], "--only"),
+                                       (["--only", "verify,nope"], "stability, verify, bench"),
                                        (["--out", "runs/x", "--work", "runs/x/w"], "two separate directories")])
 def test_bad_arguments_are_refused_before_anything_runs(capsys, monkeypatch, args, msg):
     monkeypatch.chdir(ROOT)
