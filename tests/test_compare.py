@@ -52,13 +52,16 @@ def test_classifier_on_constructed_distances():
     r = 0.006
     b = Budget(2.2e-16, 0.34, 10.0, 1e-4, r)           # R(200) = 1.5e-14 m, D = 1e-7 m
     faithful = classify_divergence(t, np.array([0.0, 1e-15, 2e-14, 3e-14]), r, TOL, b)
-    step = classify_divergence(t, np.array([0.0, 5e-8, 8e-8, 7e-5]), r, TOL, b)
+    step = classify_divergence(t, np.array([0.0, 5e-8, 8e-8, 9e-8]), r, TOL, b)
     jump = classify_divergence(t, np.array([0.0, 1e-5, 2e-5, 7e-5]), r, TOL, b)
     assert (faithful["class"], step["class"], jump["class"]) == ("rounding", "discretisation", "mismatch")
     assert jump["onset_t"] == 0.06 and faithful["onset_t"] == float("inf")      # 0.01 r_min = 6e-5 m
     # the class is the worst before the onset, not the first difference's: rounding first, beyond it later
     later = classify_divergence(t, np.array([0.0, 1e-15, 1e-10, 1e-8]), r, TOL, b)
     assert later["class"] == "discretisation"
+    # from rounding straight past the onset between two snapshots: judged at the onset, not left "rounding"
+    leap = classify_divergence(t, np.array([0.0, 1e-15, 2e-14, 7e-5]), r, TOL, b)
+    assert leap["class"] == "mismatch" and leap["t_class"] == 0.06 == leap["onset_t"]
 
 
 @pytest.fixture(scope="module")

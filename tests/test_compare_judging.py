@@ -116,17 +116,18 @@ def test_the_diagnosis_names_only_the_conventions_that_apply_to_the_case():
 
 def test_the_class_is_the_worst_up_to_the_onset_and_the_diagnosis_is_judged_where_it_is_decided():
     """Within rounding at the first difference (5e-15 m <= R(100) = 6.6e-15 m), beyond it later (1e-7 m, within
-    R + D): 'discretisation', decided at t = 0.02 s, so the pair is diagnosed; the snapshots from the onset
-    (0.01 r_min = 5e-5 m) on do not count, the first difference counts wherever it is."""
+    R + D): 'discretisation', decided at t = 0.02 s, so the pair is diagnosed; the onset's own snapshot
+    (0.01 r_min = 5e-5 m) counts (a leap from rounding past the onset between two snapshots is a mismatch there),
+    the first difference counts wherever it is."""
     b = Budget(2.2e-16, 0.3, 50.0, 1e-4, 0.005)       # R(k) = 6.6e-17 k m, D = 5e-7 m
     t = np.array([0.0, 0.01, 0.02, 0.03, 0.04])
-    info = classify_divergence(t, np.array([0.0, 5e-15, 1e-7, 2e-7, 1e-3]), 0.005, COMPARE_DEFAULTS, b)
+    info = classify_divergence(t, np.array([0.0, 5e-15, 1e-7, 2e-7, 3e-7]), 0.005, COMPARE_DEFAULTS, b)
     assert (info["class"], info["k_first"], info["k_class"], info["t_class"]) == ("discretisation", 100, 200, 0.02)
     assert info["first"] == pytest.approx(1e-12) and info["d_class"] == pytest.approx(2e-5)
     assert classify_divergence(t, np.array([0.0, 5e-15, 1e-7, 1e-6, 1e-3]), 0.005, COMPARE_DEFAULTS,
                                b)["class"] == "mismatch"                   # 1e-6 m > R + D, before the onset
-    assert classify_divergence(t, np.array([0.0, 5e-15, 6e-15, 1e-3, 1e-3]), 0.005, COMPARE_DEFAULTS,
-                               b)["class"] == "rounding"                   # the onset's jump is not the class
+    leap = classify_divergence(t, np.array([0.0, 5e-15, 6e-15, 1e-3, 1e-3]), 0.005, COMPARE_DEFAULTS, b)
+    assert (leap["class"], leap["t_class"]) == ("mismatch", 0.03)         # the leap is judged at the onset
     assert classify_divergence(t, np.array([0.0, 1e-3, 1e-3, 1e-3, 1e-3]), 0.005, COMPARE_DEFAULTS,
                                b)["class"] == "mismatch"                   # a first difference at the onset
     # the rerun's residual is judged at the deciding snapshot: within 1 % of 1e-7 m there, explained

@@ -11,7 +11,7 @@ budget of a pair after k steps from the shared start (``Budget``):
   of the same leapfrog step (a start-up, a wall's velocity read half a step earlier) makes.
 
 Classes of a pair, the worst over the shared snapshots at which the two runs differ (distance d, the largest
-over the discs, at k steps), from the first such snapshot up to the onset (or the end), so that a pair
+over the discs, at k steps), from the first such snapshot up to the onset's snapshot included (or the end), so that a pair
 within rounding at first and beyond it later is not called 'rounding' (``k_class``, ``t_class``, ``d_class``:
 the first snapshot of that class; ``k_first``, ``t_first``, ``first``: the first difference):
 ``identical`` (d = 0 throughout), ``rounding`` (d <= R(k)),
@@ -127,8 +127,9 @@ def divergence(run_a, run_b) -> tuple[np.ndarray, np.ndarray]:
 
 
 def classify(tr: dict, budget: Budget, onset_rmin: float) -> dict:
-    """The pair's class (module docstring): the worst over its differing snapshots before the onset of divergence
-    (d > onset_rmin x r_min; the first difference counts even at or after it), where it is decided, the first
+    """The pair's class (module docstring): the worst over its differing snapshots up to the onset of divergence
+    (d > onset_rmin x r_min, its snapshot included; the first difference counts even after it), where it is
+    decided, the first
     difference, the first disc to leave the rounding budget and the onset."""
     t, k, d = tr["t"], tr["k"], tr["d"]
     later = k > 0
@@ -152,7 +153,9 @@ def classify(tr: dict, budget: Budget, onset_rmin: float) -> dict:
                              "k_class": first["k_first"]})
         return out
     i = int(diff[0])
-    seen = [int(n) for n in diff if n == i or not (over.size and n >= over[0])]    # up to the onset
+    # up to and including the onset's snapshot: a divergence that leaves R(k) + D and passes the onset between
+    # two snapshots is judged at the onset (d > R + D there: mismatch, diagnosed), never left faithful
+    seen = [int(n) for n in diff if n == i or not (over.size and n > over[0])]
     classes = [budget.classify(float(d[n]), float(k[n])) for n in seen]
     worst = max(range(len(seen)), key=lambda m: (RANK[classes[m]], -m))           # the first of the worst class
     w = seen[worst]
