@@ -32,8 +32,10 @@ def needs_rebuild(pos, ref_pos, half_skin):
 
 
 @njit(cache=True, error_model="numpy")
-def build_verlet(pos, rad, skin, start, nbr, pair_i, hist, start2, nbr2, hist2, cell_head, cell_next, ref_pos, info):
-    """Rebuild the list in place. Returns True on success; False (info says what size is needed) otherwise."""
+def _cell_grid(pos, rad, skin, cell_head, cell_next, info):
+    """The discs sorted into square cells 2 r_max + skin wide over their bounding box (linked lists cell_head,
+    cell_next). Returns (ok, x0, y0, cell, ncx, ncy); not ok: info says why (a non-finite position, or
+    more cells needed than cell_head holds)."""
     n = pos.shape[0]
     rmax = 0.0
     x0 = np.inf
@@ -48,20 +50,30 @@ def build_verlet(pos, rad, skin, start, nbr, pair_i, hist, start2, nbr2, hist2, 
         y1 = max(y1, pos[i, 1])
     if not (np.isfinite(x0) and np.isfinite(x1) and np.isfinite(y0) and np.isfinite(y1)):
         info[INFO_STATUS] = STATUS_NONFINITE
-        return False
+        return False, 0.0, 0.0, 0.0, 0, 0
     cell = 2.0 * rmax + skin
     ncx = int((x1 - x0) / cell) + 1
     ncy = int((y1 - y0) / cell) + 1
     if ncx * ncy > cell_head.shape[0]:
         info[INFO_STATUS] = STATUS_GROW
         info[INFO_NEED_CELLS] = ncx * ncy
-        return False
+        return False, 0.0, 0.0, 0.0, 0, 0
     for c in range(ncx * ncy):
         cell_head[c] = -1
     for i in range(n):
         c = int((pos[i, 0] - x0) / cell) * ncy + int((pos[i, 1] - y0) / cell)
         cell_next[i] = cell_head[c]
         cell_head[c] = i
+    return True, x0, y0, cell, ncx, ncy
+
+
+@njit(cache=True, error_model="numpy")
+def build_verlet(pos, rad, skin, start, nbr, pair_i, hist, start2, nbr2, hist2, cell_head, cell_next, ref_pos, info):
+    """Rebuild the list in place. Returns True on success; False (info says what size is needed) otherwise."""
+    n = pos.shape[0]
+    ok, x0, y0, cell, ncx, ncy = _cell_grid(pos, rad, skin, cell_head, cell_next, info)
+    if not ok:
+        return False
     cap = nbr2.shape[0]
     count = 0
     for i in range(n):
@@ -332,33 +344,9 @@ def build_verlet_blocks(pos, rad, skin, block, start, nbr, pair_i, hist, start2,
     if start[n] == 0 or total > nbr2.shape[0]:
         return build_verlet(pos, rad, skin, start, nbr, pair_i, hist, start2, nbr2, hist2, cell_head, cell_next,
                             ref_pos, info)
-    rmax = 0.0
-    x0 = np.inf
-    y0 = np.inf
-    x1 = -np.inf
-    y1 = -np.inf
-    for i in range(n):
-        rmax = max(rmax, rad[i])
-        x0 = min(x0, pos[i, 0])
-        y0 = min(y0, pos[i, 1])
-        x1 = max(x1, pos[i, 0])
-        y1 = max(y1, pos[i, 1])
-    if not (np.isfinite(x0) and np.isfinite(x1) and np.isfinite(y0) and np.isfinite(y1)):
-        info[INFO_STATUS] = STATUS_NONFINITE
+    ok, x0, y0, cell, ncx, ncy = _cell_grid(pos, rad, skin, cell_head, cell_next, info)
+    if not ok:
         return False
-    cell = 2.0 * rmax + skin
-    ncx = int((x1 - x0) / cell) + 1
-    ncy = int((y1 - y0) / cell) + 1
-    if ncx * ncy > cell_head.shape[0]:
-        info[INFO_STATUS] = STATUS_GROW
-        info[INFO_NEED_CELLS] = ncx * ncy
-        return False
-    for c in range(ncx * ncy):
-        cell_head[c] = -1
-    for i in range(n):
-        c = int((pos[i, 0] - x0) / cell) * ncy + int((pos[i, 1] - y0) / cell)
-        cell_next[i] = cell_head[c]
-        cell_head[c] = i
     for b in prange(nb):
         cnt[b] = _fill_rows(b * block, min(n, (b + 1) * block), pos, rad, skin, x0, y0, cell, ncx, ncy, cell_head,
                             cell_next, start2, nbr2, off[b], off[b + 1] - off[b])

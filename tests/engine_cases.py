@@ -132,3 +132,37 @@ EXTERNAL = {
                        ("units si\nboom_command 1\n", "boom_command"), "label a\nshell sleep 1\njump SELF a\n",
                        "np=two", ("liggghts_oblique", "liggghts_on_floor")),
 }
+
+
+# two discs meeting obliquely with friction: the collision-event case of the compare tests, as a case file
+OBLIQUE = """
+[case]
+name = "oblique_impact"
+description = "Two R = 10 mm discs meet at 23.6 deg from head-on, with friction"
+[geometry]
+thickness = 0.01
+[material]
+density = 2650.0
+[particles]
+list = [
+  { x = -0.010075, y = -0.004, r = 0.010, vx = 0.5 },
+  { x = 0.010075, y = 0.004, r = 0.010, vx = -0.5 },
+]
+[effects.normal_spring]
+kn = 1.0e4
+[effects.tangential_spring]
+kt = 5.0e3
+lever = "contact_point"
+[effects.dashpots]
+beta = 5.0e-4
+[effects.coulomb]
+phi_deg = 20.0
+[time]
+dt = 2.0e-5
+[output]
+series_every = 1
+snapshot_every = 50
+[[stages]]
+name = "impact"
+duration = 0.01
+"""

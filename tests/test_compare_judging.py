@@ -16,40 +16,10 @@ from crossdem.compare import (EXIT_AGREE, EXIT_DISAGREE, EXIT_NOT_JUDGED, Budget
 from crossdem.compare import diagnosis
 from reference_dem.case import COMPARE_DEFAULTS, load_case
 from reference_dem.results import load_run
+from tests.engine_cases import OBLIQUE
 from tests.helpers import require
 
 ROOT = Path(__file__).resolve().parent.parent
-OBLIQUE = """
-[case]
-name = "oblique_impact"
-description = "Two R = 10 mm discs meet at 23.6 deg from head-on, with friction"
-[geometry]
-thickness = 0.01
-[material]
-density = 2650.0
-[particles]
-list = [
-  { x = -0.010075, y = -0.004, r = 0.010, vx = 0.5 },
-  { x = 0.010075, y = 0.004, r = 0.010, vx = -0.5 },
-]
-[effects.normal_spring]
-kn = 1.0e4
-[effects.tangential_spring]
-kt = 5.0e3
-lever = "contact_point"
-[effects.dashpots]
-beta = 5.0e-4
-[effects.coulomb]
-phi_deg = 20.0
-[time]
-dt = 2.0e-5
-[output]
-series_every = 1
-snapshot_every = 50
-[[stages]]
-name = "impact"
-duration = 0.01
-"""
 RESTING = """
 [case]
 name = "resting"
